@@ -1,0 +1,65 @@
+"""The ``crank_sim`` command line: one sub-command module per feature.
+
+Each module in :data:`COMMAND_MODULES` defines ``register(subparsers)``, which
+adds its sub-commands with ``set_defaults(func=handler)``. A handler returns
+the exit code. Errors a user can fix (bad parameter, bad file) are raised as
+:class:`CliError` or :class:`~crank_sim.parameters.ParameterError` and leave as
+one line on stderr with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from crank_sim import __version__
+from crank_sim.parameters import ParameterError
+
+COMMAND_MODULES = (
+    "crank_sim.cli.core",
+    "crank_sim.cli.run",
+    "crank_sim.cli.bag",
+    "crank_sim.cli.studies",
+)
+
+
+class CliError(Exception):
+    """A user error: reported as ``crank_sim: error: <message>``, exit code 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="crank_sim",
+        description="Coupled bending-torsional crankshaft vibration simulator (Chilinski 2016).",
+    )
+    parser.add_argument("--version", action="version", version=f"crank_sim {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:  # that feature is not installed in this build
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except (CliError, ParameterError) as exc:
+        print(f"crank_sim: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,262 @@
+"""Typed, documented parameter definitions: the one table of names, units and ranges.
+
+The CLI (``--set KEY=VALUE``), the YAML params file (``config/twinair.yaml``)
+and the ROS nodes (declared parameters with descriptors) all read
+:data:`PARAMETERS`. Symbol names follow ``MODEL.md``. Defaults are the Fiat
+TwinAir estimates; the config file gives the reasoning for each estimate.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+DAMPER_TYPES = ("none", "rubber", "wideband", "viscous")
+BOUNDARIES = ("driveline", "free")
+DAMPING_MODELS = ("modal", "rayleigh")
+NODE_NAME = "crank_sim"
+
+
+class ParameterError(ValueError):
+    """A parameter value is missing, of the wrong type, or outside its range.
+
+    The message names the key and the allowed range; CLI turns it into exit 2.
+    """
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: symbol name, default, unit, allowed range and meaning."""
+
+    name: str
+    default: float | int | bool | str
+    unit: str
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple[str, ...] = ()
+    group: str = "model"
+    #: Whether a running simulator may change it (re-assembles the model).
+    runtime: bool = True
+
+    @property
+    def kind(self) -> type:
+        return type(self.default)
+
+    def range_text(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(self.choices)
+        if self.kind is bool:
+            return "true or false"
+        return f"[{self.lo:g}, {self.hi:g}] {self.unit}".rstrip()
+
+    def check(self, value: Any) -> float | int | bool | str:
+        """Return ``value`` converted to this parameter's type, or raise ParameterError."""
+        kind = self.kind
+        try:
+            if kind is bool:
+                if isinstance(value, str):
+                    if value.lower() not in ("true", "false", "1", "0"):
+                        raise ValueError
+                    value = value.lower() in ("true", "1")
+                elif not isinstance(value, (bool, int)) or value not in (0, 1):
+                    raise ValueError
+                return bool(value)
+            if kind is str:
+                if not isinstance(value, str) or value not in self.choices:
+                    raise ValueError
+                return value
+            if isinstance(value, bool):
+                raise ValueError
+            num = kind(float(value)) if kind is int else float(value)
+            if kind is int and float(value) != int(float(value)):
+                raise ValueError
+        except (TypeError, ValueError):
+            raise ParameterError(
+                f"parameter '{self.name}': {value!r} is not valid; allowed {self.range_text()}"
+            ) from None
+        if not math.isfinite(num) or num < self.lo or num > self.hi:
+            raise ParameterError(
+                f"parameter '{self.name}' = {value!r} is out of range; allowed {self.range_text()}"
+            )
+        return num
+
+
+def _p(name, default, unit, lo, hi, description, group="model", runtime=True) -> ParamSpec:
+    return ParamSpec(name, default, unit, description, lo, hi, group=group, runtime=runtime)
+
+
+PARAMETERS: tuple[ParamSpec, ...] = (
+    # --- crank train inertia (MODEL.md symbols) ---
+    _p("m_w", 1.2, "kg", 1e-3, 100.0, "equivalent rotating mass at each crank pin"),
+    _p("R", 0.043, "m", 1e-3, 1.0, "crank radius (half the stroke)"),
+    _p("I_kL", 0.075, "kg m^2", 1e-5, 10.0,
+       "inertia of the flywheel-side station (flywheel + rear crank share)"),
+    _p("I_kP", 6.0e-3, "kg m^2", 1e-6, 10.0,
+       "inertia of the pulley-side station (pulley, hub, gear, front crank share)"),
+    # --- shaft stiffness K_s (paper eq. 2) ---
+    _p("k_nn11", 3.0e8, "N/m", 1.0, 1e12, "radial bending stiffness of crank 1"),
+    _p("k_nn12", 6.0e7, "N/m", 0.0, 1e12, "radial bending cross stiffness (enters as -k_nn12)"),
+    _p("k_nn22", 3.0e8, "N/m", 1.0, 1e12, "radial bending stiffness of crank 2"),
+    _p("k_tt11", 1.2e8, "N/m", 1.0, 1e12, "tangential bending stiffness of crank 1"),
+    _p("k_tt12", 2.0e7, "N/m", 0.0, 1e12,
+       "tangential bending cross stiffness (enters as -k_tt12)"),
+    _p("k_tt22", 1.2e8, "N/m", 1.0, 1e12, "tangential bending stiffness of crank 2"),
+    _p("k_t1th", 3.0e5, "N/rad", -1e12, 1e12, "bending-torsion coupling, crank 1 tangential"),
+    _p("k_t2th", 3.0e5, "N/rad", -1e12, 1e12, "bending-torsion coupling, crank 2 tangential"),
+    _p("k_thth", 1.2e5, "N m/rad", 1.0, 1e10, "torsional stiffness between the two stations"),
+    _p("coupling", True, "", None, None,
+       "bending-torsional coupling on (k_t1th, k_t2th and m_w R terms) or off"),
+    # --- torsional vibration damper ---
+    ParamSpec("damper", "rubber", "", "damper type", choices=DAMPER_TYPES, group="damper"),
+    _p("I_TVD", 2.0e-3, "kg m^2", 1e-7, 1.0, "damper ring inertia", "damper"),
+    _p("k_TVD", 2.26e4, "N m/rad", 0.0, 1e9, "damper rubber torsional stiffness", "damper"),
+    _p("c_TVD", 1.4, "N m s/rad", 0.0, 1e6, "damper rubber damping", "damper"),
+    _p("I_TVD2", 1.0e-3, "kg m^2", 1e-7, 1.0, "second ring inertia (wideband)", "damper"),
+    _p("k_TVD2", 2.5e4, "N m/rad", 0.0, 1e9, "second ring stiffness (wideband)", "damper"),
+    _p("c_TVD2", 1.0, "N m s/rad", 0.0, 1e6, "second ring damping (wideband)", "damper"),
+    _p("c_visc", 7.0, "N m s/rad", 0.0, 1e6,
+       "silicone-oil damping of the viscous (Houdaille) damper", "damper"),
+    # --- structural damping and boundary ---
+    ParamSpec("damping_model", "modal", "", "structural damping of the shaft",
+              choices=DAMPING_MODELS, group="damping"),
+    _p("zeta_s", 0.02, "", 0.0, 0.9, "modal damping ratio of every shaft mode", "damping"),
+    _p("rayleigh_alpha", 0.0, "1/s", 0.0, 1e4, "Rayleigh mass coefficient", "damping"),
+    _p("rayleigh_beta", 1.0e-5, "s", 0.0, 1.0, "Rayleigh stiffness coefficient", "damping"),
+    ParamSpec("boundary", "driveline", "", "flywheel end boundary",
+              choices=BOUNDARIES, group="boundary"),
+    _p("k_d", 5.0e3, "N m/rad", 0.0, 1e9,
+       "driveline stiffness, flywheel to speed-controlled dynamometer", "boundary"),
+    _p("c_d", 4.0, "N m s/rad", 0.0, 1e6, "driveline damping", "boundary"),
+    # --- engine (excitation) ---
+    _p("bore", 0.0805, "m", 0.01, 1.0, "cylinder bore", "engine"),
+    _p("conrod", 0.145, "m", 0.01, 5.0, "connecting rod length (centre to centre)", "engine"),
+    _p("compression_ratio", 10.0, "", 1.5, 30.0, "geometric compression ratio", "engine"),
+    _p("m_osc", 0.52, "kg", 0.0, 100.0, "reciprocating mass per cylinder", "engine"),
+    _p("p_boost_full", 1.95e5, "Pa", 1e4, 1e7,
+       "intake pressure at full load (absolute, turbocharged)", "engine"),
+    _p("p_intake_motored", 0.35e5, "Pa", 1e3, 1e6,
+       "intake pressure at zero load (closed throttle, absolute)", "engine"),
+    _p("p_exhaust", 1.1e5, "Pa", 1e4, 1e7, "exhaust back pressure (absolute)", "engine"),
+    _p("polytropic_n", 1.32, "", 1.0, 1.67, "polytropic exponent (compression, expansion)",
+       "engine"),
+    _p("heat_release_full", 1000.0, "J", 0.0, 1e6,
+       "heat released per cycle and cylinder at full load", "engine"),
+    _p("wiebe_a", 5.0, "", 0.1, 20.0, "Wiebe efficiency parameter a", "engine"),
+    _p("wiebe_m", 2.0, "", 0.0, 10.0, "Wiebe form factor m", "engine"),
+    _p("combustion_start", -8.0, "deg", -60.0, 30.0, "start of combustion, deg after firing TDC",
+       "engine"),
+    _p("combustion_duration", 55.0, "deg", 5.0, 180.0, "combustion duration", "engine"),
+    _p("cylinder2_offset", 360.0, "deg", 0.0, 720.0,
+       "cylinder 2 firing delay after cylinder 1 (360 deg twin)", "engine"),
+    _p("friction_mep", 1.5e5, "Pa", 0.0, 1e7,
+       "friction mean effective pressure (for brake torque figures only)", "engine"),
+    # --- run ---
+    _p("fs", 20000.0, "Hz", 1000.0, 1e6, "integration and output sample rate", "run",
+       runtime=False),
+    _p("speed_rpm", 1000.0, "rpm", 0.0, 8000.0, "initial speed command", "run"),
+    _p("load", 0.0, "", 0.0, 1.0, "initial load command (0 motored, 1 full load)", "run"),
+    _p("max_speed_rate", 1000.0, "rpm/s", 1.0, 1e6, "speed ramp rate limit", "run"),
+    _p("max_load_rate", 5.0, "1/s", 0.01, 1e3, "load ramp rate limit", "run"),
+    # --- simulator node ---
+    _p("block_period", 0.01, "s", 0.001, 1.0, "simulated time per published block", "node",
+       runtime=False),
+    _p("time_scale", 1.0, "", 0.0, 1000.0,
+       "simulated seconds per wall second; 0 = as fast as possible; != 1 publishes /clock",
+       "node", runtime=False),
+    _p("status_rate", 20.0, "Hz", 0.1, 1000.0, "rate of speed_rpm and load topics", "node"),
+    _p("diagnostics_rate", 1.0, "Hz", 0.01, 100.0, "rate of /diagnostics", "node"),
+    _p("max_catch_up", 0.5, "s", 0.0, 60.0,
+       "largest lag simulated in one go after a stall; beyond it a gap is reported", "node"),
+)
+
+#: Keys a params file may hold besides PARAMETERS (declared by rclpy itself).
+ROS_BUILTIN_KEYS = ("use_sim_time", "start_type_description_service")
+
+SPECS: dict[str, ParamSpec] = {p.name: p for p in PARAMETERS}
+
+
+@dataclass
+class Parameters:
+    """A validated set of values for every key of :data:`PARAMETERS`."""
+
+    values: dict[str, Any] = field(default_factory=lambda: {p.name: p.default for p in PARAMETERS})
+
+    def __getitem__(self, key: str) -> Any:
+        return self.values[key]
+
+    def updated(self, changes: Mapping[str, Any]) -> Parameters:
+        """Return a copy with ``changes`` applied; raises ParameterError naming the key."""
+        new = dict(self.values)
+        for key, value in changes.items():
+            spec = SPECS.get(key)
+            if spec is None:
+                raise ParameterError(
+                    f"unknown parameter '{key}'; known: {', '.join(sorted(SPECS))}"
+                )
+            new[key] = spec.check(value)
+        return Parameters(new)
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.values)
+
+
+def load_yaml(path: str | Path, node_name: str = NODE_NAME) -> dict[str, Any]:
+    """Read a ROS 2 params file and return the ``ros__parameters`` mapping.
+
+    Accepts ``<node_name>:``, ``/**:`` or a namespaced key ending in the node
+    name. Raises ParameterError with the file name on any structural problem.
+    """
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ParameterError(f"config '{path}': cannot read ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise ParameterError(f"config '{path}': not valid YAML ({exc})".replace("\n", " ")) from None
+    if not isinstance(doc, dict):
+        raise ParameterError(f"config '{path}': expected a mapping '{node_name}: ros__parameters:'")
+    for key, section in doc.items():
+        name = str(key).rstrip("/").rsplit("/", 1)[-1]
+        if name in (node_name, "**") and isinstance(section, dict):
+            params = section.get("ros__parameters")
+            if not isinstance(params, dict):
+                raise ParameterError(f"config '{path}': '{key}' has no 'ros__parameters' mapping")
+            return params
+    raise ParameterError(f"config '{path}': no '{node_name}:' or '/**:' section")
+
+
+def parse_set(items: Iterable[str]) -> dict[str, str]:
+    """Parse ``KEY=VALUE`` strings from ``--set``; values stay strings for ParamSpec.check."""
+    out: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ParameterError(f"--set '{item}': expected KEY=VALUE")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def build_parameters(
+    config: str | Path | None = None, overrides: Mapping[str, Any] | None = None
+) -> Parameters:
+    """Defaults, then the params file, then overrides; every value range-checked.
+
+    Unknown keys (in the file or the overrides) are an error naming the key;
+    the ROS built-ins in :data:`ROS_BUILTIN_KEYS` are skipped.
+    """
+    params = Parameters()
+    if config is not None:
+        file_values = {k: v for k, v in load_yaml(config).items() if k not in ROS_BUILTIN_KEYS}
+        try:
+            params = params.updated(file_values)
+        except ParameterError as exc:
+            raise ParameterError(f"config '{config}': {exc}") from None
+    if overrides:
+        params = params.updated(overrides)
+    return params

@@ -1,0 +1,134 @@
+"""The published stream contract: topic names, message types, column layouts.
+
+This module is the one place where topic names and the layout of the
+``std_msgs/Float64MultiArray`` sample blocks are defined. The nodes, the bag
+writer, the spectrum node and the batch exporter all use it; the README
+documents the same facts.
+
+Block layout (row-major, ``data_offset`` = 0)::
+
+    layout.dim[0]: label "sample",  size N, stride N * C
+    layout.dim[1]: label "t,<ch1>,<ch2>,...", size C, stride C
+    data[i * C + j] = value of column j at sample i
+
+Time base: column ``t`` is seconds since the *stream epoch*, an integer number
+of seconds on the publishing node's clock (so it is exact in float64 and
+int64). Samples sit on the grid ``t = n / fs`` (n an integer counted from the
+epoch), so consecutive samples differ by exactly one sample period and a
+block's first sample is one period after the previous block's last one.
+Absolute time of a sample = ``epoch_s + t``; the epoch is published latched on
+``time_reference`` (``std_msgs/Int64``, nanoseconds) and in ``/diagnostics``.
+Relative to the epoch, float64 resolves t to ~1e-13 s over a day of running,
+while float64 epoch seconds would resolve only ~0.2 us.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Default node namespace; all topics below are relative to it.
+DEFAULT_NAMESPACE = "/crank"
+
+#: Relative topic names (resolved in the node's namespace, remappable).
+TOPIC_ANGULAR = "angular_displacement"
+TOPIC_TRANSVERSE = "transverse_displacement"
+TOPIC_SPEED = "speed_rpm"
+TOPIC_LOAD = "load"
+TOPIC_TIME_REFERENCE = "time_reference"
+TOPIC_CMD_SPEED = "cmd/speed_rpm"
+TOPIC_CMD_LOAD = "cmd/load"
+TOPIC_SPECTRUM_ANGULAR = "spectrum/angular"
+TOPIC_SPECTRUM_TRANSVERSE = "spectrum/transverse"
+TOPIC_ORDERS_ANGULAR = "orders/angular"
+TOPIC_ORDERS_TRANSVERSE = "orders/transverse"
+TOPIC_PEAKS = "spectrum/peaks"
+#: Absolute topics (not namespaced).
+TOPIC_DIAGNOSTICS = "/diagnostics"
+TOPIC_CLOCK = "/clock"
+
+#: ROS 2 type names as they appear in bags and graph introspection.
+TYPE_FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
+TYPE_FLOAT64 = "std_msgs/msg/Float64"
+TYPE_INT64 = "std_msgs/msg/Int64"
+TYPE_STRING = "std_msgs/msg/String"
+TYPE_DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+TYPE_CLOCK = "rosgraph_msgs/msg/Clock"
+
+SAMPLE_DIM_LABEL = "sample"
+TIME_COLUMN = "t"
+
+#: Torsional (angular) DOF names, unit rad.
+ANGULAR_DOFS = ("phi_L", "phi_P")
+#: Transverse (bending) DOF names, unit m.
+TRANSVERSE_DOFS = ("u_n1", "u_n2", "u_t1", "u_t2")
+
+
+def angular_columns(dofs: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """Columns of the angular stream for a model with DOF names ``dofs``.
+
+    ``t`` first, then ``phi_L``, ``phi_P`` and every damper ring
+    (``phi_TVD``, ``phi_TVD2`` ...) present in the model, in model order.
+    """
+    rings = tuple(d for d in dofs if d.startswith("phi_TVD"))
+    return (TIME_COLUMN, *ANGULAR_DOFS, *rings)
+
+
+def transverse_columns() -> tuple[str, ...]:
+    """Columns of the transverse stream: ``t, u_n1, u_n2, u_t1, u_t2``."""
+    return (TIME_COLUMN, *TRANSVERSE_DOFS)
+
+
+@dataclass(frozen=True)
+class BlockLayout:
+    """Plain-data form of a ``std_msgs/MultiArrayLayout`` for an N x C block."""
+
+    columns: tuple[str, ...]
+    samples: int
+
+    @property
+    def dims(self) -> list[tuple[str, int, int]]:
+        """``[(label, size, stride), ...]`` outermost first, per std_msgs."""
+        c = len(self.columns)
+        return [
+            (SAMPLE_DIM_LABEL, self.samples, self.samples * c),
+            (",".join(self.columns), c, c),
+        ]
+
+
+class LayoutError(ValueError):
+    """A Float64MultiArray does not follow the documented block layout."""
+
+
+def parse_block(
+    dims: list[tuple[str, int, int]], data_offset: int, data: np.ndarray
+) -> tuple[tuple[str, ...], np.ndarray]:
+    """Check a received block against the layout and return (columns, N x C array).
+
+    ``dims`` is ``[(label, size, stride), ...]`` as in the message. Raises
+    :class:`LayoutError` naming what is wrong: dimension count, labels, sizes,
+    strides, data length, or non-finite values.
+    """
+    if len(dims) != 2:
+        raise LayoutError(f"expected 2 layout dims (sample, channels), got {len(dims)}")
+    (l0, n, s0), (l1, c, s1) = dims
+    if l0 != SAMPLE_DIM_LABEL:
+        raise LayoutError(f"dim[0].label must be '{SAMPLE_DIM_LABEL}', got '{l0}'")
+    columns = tuple(x.strip() for x in l1.split(","))
+    if len(columns) != c or c < 2 or columns[0] != TIME_COLUMN:
+        raise LayoutError(f"dim[1].label '{l1}' must list {c} columns starting with 't'")
+    if s1 != c or s0 != n * c:
+        raise LayoutError(f"strides ({s0}, {s1}) must be ({n * c}, {c})")
+    arr = np.asarray(data, dtype=np.float64)
+    if data_offset < 0 or arr.size != data_offset + n * c:
+        raise LayoutError(f"data has {arr.size} elements, layout needs {data_offset + n * c}")
+    block = arr[data_offset:].reshape(n, c)
+    if not np.all(np.isfinite(block)):
+        raise LayoutError("block contains NaN or inf")
+    return columns, block
+
+
+def sample_times(first_index: int, count: int, fs: float) -> np.ndarray:
+    """Sample times ``(first_index + k) / fs`` in s, k = 0..count-1, exact on the grid."""
+    return (first_index + np.arange(count, dtype=np.int64)) / float(fs)
