@@ -1,0 +1,64 @@
+# crank_sim developer entry points. Needs only python3 (3.11), pip, gcc, make.
+#   make run    set up .venv, then a 10 s real-time run
+#   make test   set up .venv, then the pytest suite
+#   make lint   ruff check .
+#   make bench  run every bench/*.py with the venv python
+#   make clean  remove the venv and build/test caches
+
+PYTHON ?= python3
+VENV   := .venv
+VPY    := $(VENV)/bin/python
+STAMP  := $(VENV)/.crank_sim-installed
+
+DATA   := resource/crank_sim $(wildcard config/*.yaml launch/*.launch.py)
+
+# Keep DDS discovery on this host (parallel runs use distinct ROS_DOMAIN_IDs).
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+# Let ament_index_python find crank_sim's share/ (config, launch) inside the venv,
+# as on a colcon install: get_package_share_directory("crank_sim") -> .venv/share/crank_sim.
+export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
+
+.PHONY: all setup run test lint bench clean
+.DEFAULT_GOAL := test
+
+all: test
+
+setup: $(STAMP)
+
+$(VPY):
+	$(PYTHON) -m venv $(VENV)
+
+# Re-installs whenever the lock, the package metadata or a data file changes;
+# otherwise a no-op. Python sources need no re-install (editable).
+# --no-build-isolation: build with the pinned setuptools from the lock.
+# --use-pep517: editable wheel, console scripts in .venv/bin (not setup.cfg's lib/).
+# Editable wheels skip data_files, so install_data copies them to .venv/share.
+$(STAMP): requirements.txt setup.py setup.cfg package.xml Makefile $(DATA) | $(VPY)
+	$(VPY) -m pip install -q -r requirements.txt
+	$(VPY) -m pip install -q --no-build-isolation --use-pep517 --no-deps -e .
+	rm -rf $(VENV)/share/crank_sim
+	PYTHONWARNINGS=ignore $(VPY) setup.py -q install_data -d $(VENV) >/dev/null
+	$(VPY) -m pip check
+	@touch $@
+
+run: $(STAMP)
+	$(VENV)/bin/crank_sim run --duration 10
+
+# pytest exit 5 = no tests collected: reported and kept as a failure.
+test: $(STAMP)
+	@rc=0; $(VPY) -m pytest -q test || rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; \
+	exit $$rc
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+bench: $(STAMP)
+	@set -e; found=0; for f in bench/*.py; do \
+		[ -e "$$f" ] || continue; found=1; \
+		echo "== $$f"; $(VPY) "$$f"; \
+	done; [ $$found -eq 1 ] || echo "no bench/*.py scripts"
+
+clean:
+	rm -rf $(VENV) build install log *.egg-info .pytest_cache .ruff_cache
+	find . -name __pycache__ -type d -prune -not -path './.git/*' -exec rm -rf {} +

@@ -1,0 +1,45 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>crank_sim</name>
+  <version>0.1.0</version>
+  <description>
+    Real-time coupled bending-torsional crankshaft vibration simulator
+    (Fiat TwinAir estimates). Publishes sampled response blocks
+    (std_msgs/Float64MultiArray), order spectra and diagnostics, and records
+    rosbag2-compatible MCAP files.
+  </description>
+  <maintainer email="crank_sim@example.com">crank_sim maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <!-- ROS interfaces and client library -->
+  <depend>rclpy</depend>
+  <depend>std_msgs</depend>
+  <depend>diagnostic_msgs</depend>
+  <depend>rosgraph_msgs</depend>
+  <depend>builtin_interfaces</depend>
+
+  <!-- Used by launch/crank_sim.launch.py on a full ROS install -->
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+
+  <!-- Numeric and plotting stack (rosdep keys) -->
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+
+  <!-- MCAP writer/reader. These rosdep keys may not resolve on every distro:
+       pip installs them (pip install mcap mcap-ros2-support, pinned in
+       requirements.txt); run rosdep with
+       skip-keys "python3-mcap python3-mcap-ros2-support" if it complains. -->
+  <exec_depend>python3-mcap</exec_depend>
+  <exec_depend>python3-mcap-ros2-support</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

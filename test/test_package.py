@@ -1,0 +1,275 @@
+"""Packaging checks: package.xml, setup.py entry points, launch file, rclpy-free core.
+
+These tests read the source tree only (no ROS install needed). They are written
+to keep passing as modules are added: node entry points whose module does not
+exist yet are skipped, and the core-module list is discovered at collection time.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import os
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "crank_sim"
+
+REQUIRED_DEPENDS = {"rclpy", "std_msgs", "diagnostic_msgs", "rosgraph_msgs", "builtin_interfaces"}
+REQUIRED_EXEC_DEPENDS = {
+    "python3-numpy",
+    "python3-scipy",
+    "python3-yaml",
+    "python3-matplotlib",
+    "python3-mcap",
+}
+EXPECTED_SCRIPTS = {
+    "crank_sim": "crank_sim.cli:main",
+    "simulator_node": "crank_sim.nodes.simulator_node:main",
+    "spectrum_node": "crank_sim.nodes.spectrum_node:main",
+    "recorder_node": "crank_sim.nodes.recorder_node:main",
+}
+
+
+# ---------------------------------------------------------------- helpers
+
+
+def _setup_call() -> ast.Call:
+    tree = ast.parse((ROOT / "setup.py").read_text(), filename="setup.py")
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "setup":
+            return node
+    raise AssertionError("setup.py has no setup(...) call")
+
+
+def _setup_kwarg(name: str):
+    for kw in _setup_call().keywords:
+        if kw.arg == name:
+            return kw.value
+    raise AssertionError(f"setup.py: setup() has no {name}=")
+
+
+def _literal(node):
+    """literal_eval that tolerates the ``package_name`` variable and string concatenation."""
+    src = ast.unparse(node).replace("package_name", repr("crank_sim"))
+    namespace = {"glob": lambda pattern: [pattern], "sorted": sorted}
+    return eval(src, {"__builtins__": {}}, namespace)
+
+
+def _console_scripts() -> dict[str, str]:
+    entry_points = _literal(_setup_kwarg("entry_points"))
+    scripts = {}
+    for spec in entry_points["console_scripts"]:
+        name, target = (part.strip() for part in spec.split("=", 1))
+        scripts[name] = target
+    return scripts
+
+
+def _module_file(module: str) -> Path | None:
+    base = ROOT.joinpath(*module.split("."))
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _defines(path: Path, name: str) -> bool:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.name == name:
+            return True
+        if isinstance(node, ast.Assign) and any(
+            isinstance(t, ast.Name) and t.id == name for t in node.targets
+        ):
+            return True
+        if isinstance(node, ast.ImportFrom | ast.Import) and any(
+            (alias.asname or alias.name.split(".")[-1]) == name for alias in node.names
+        ):
+            return True
+    return False
+
+
+def _core_modules() -> list[str]:
+    """Every importable module under crank_sim/ except crank_sim/nodes/ and __main__."""
+    modules = []
+    for path in sorted(PKG.rglob("*.py")):
+        rel = path.relative_to(ROOT).with_suffix("")
+        parts = list(rel.parts)
+        if parts[:2] == ["crank_sim", "nodes"] or parts[-1] == "__main__":
+            continue
+        if any(not p.isidentifier() for p in parts):
+            continue
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        modules.append(".".join(parts))
+    return modules
+
+
+# ---------------------------------------------------------------- package.xml
+
+
+@pytest.fixture(scope="module")
+def package_xml() -> ET.Element:
+    return ET.parse(ROOT / "package.xml").getroot()
+
+
+def test_package_xml_metadata(package_xml):
+    assert package_xml.tag == "package"
+    assert package_xml.get("format") == "3"
+    assert package_xml.findtext("name") == "crank_sim"
+    assert package_xml.findtext("version") == "0.1.0"
+    assert package_xml.findtext("license") == "Apache-2.0"
+    assert (package_xml.findtext("description") or "").strip()
+    maintainer = package_xml.find("maintainer")
+    assert maintainer is not None and maintainer.get("email") and maintainer.text.strip()
+    assert package_xml.findtext("export/build_type") == "ament_python"
+
+
+def test_package_xml_dependencies(package_xml):
+    depends = {e.text.strip() for e in package_xml.findall("depend")}
+    exec_depends = {e.text.strip() for e in package_xml.findall("exec_depend")} | depends
+    test_depends = {e.text.strip() for e in package_xml.findall("test_depend")}
+    assert REQUIRED_DEPENDS <= depends, REQUIRED_DEPENDS - depends
+    assert REQUIRED_EXEC_DEPENDS <= exec_depends, REQUIRED_EXEC_DEPENDS - exec_depends
+    assert "python3-pytest" in test_depends
+
+
+def test_versions_agree(package_xml):
+    import crank_sim
+
+    assert _literal(_setup_kwarg("version")) == package_xml.findtext("version")
+    assert crank_sim.__version__ == package_xml.findtext("version")
+
+
+# ---------------------------------------------------------------- setup.py / setup.cfg
+
+
+def test_setup_data_files_cover_ament_layout():
+    data_files = dict(_literal(_setup_kwarg("data_files")))
+    assert data_files["share/ament_index/resource_index/packages"] == ["resource/crank_sim"]
+    assert (ROOT / "resource" / "crank_sim").is_file()
+    assert "package.xml" in data_files["share/crank_sim"]
+    assert "share/crank_sim/config" in data_files
+    assert "share/crank_sim/launch" in data_files
+
+
+def test_setup_cfg_installs_scripts_for_ros2_run():
+    import configparser
+
+    cfg = configparser.ConfigParser()
+    cfg.read(ROOT / "setup.cfg")
+    assert cfg["develop"]["script_dir"] == "$base/lib/crank_sim"
+    assert cfg["install"]["install_scripts"] == "$base/lib/crank_sim"
+
+
+def test_setup_does_not_require_rclpy():
+    requires = _literal(_setup_kwarg("install_requires"))
+    assert not [r for r in requires if r.lower().startswith(("rclpy", "ros-"))]
+
+
+def test_console_scripts_declared():
+    assert _console_scripts() == EXPECTED_SCRIPTS
+
+
+@pytest.mark.parametrize("script", sorted(EXPECTED_SCRIPTS))
+def test_console_script_target_exists(script):
+    target = _console_scripts()[script]
+    module, func = target.split(":")
+    path = _module_file(module)
+    if path is None:
+        if module == "crank_sim.cli":
+            pytest.fail("crank_sim.cli (the main CLI) must exist")
+        pytest.skip(f"{module} not written yet")
+    assert _defines(path, func), f"{path.relative_to(ROOT)} defines no top-level {func}"
+
+
+def test_cli_main_is_callable():
+    from crank_sim import cli
+
+    assert callable(cli.main)
+
+
+# ---------------------------------------------------------------- launch
+
+
+def _launch_files() -> list[Path]:
+    return sorted((ROOT / "launch").glob("*.launch.py"))
+
+
+def test_launch_file_present():
+    assert (ROOT / "launch" / "crank_sim.launch.py") in _launch_files()
+
+
+@pytest.mark.parametrize("path", _launch_files(), ids=lambda p: p.name)
+def test_launch_file_compiles(path):
+    source = path.read_text()
+    compile(source, str(path), "exec")
+    tree = ast.parse(source)
+    names = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+    assert "generate_launch_description" in names
+    # Every executable the launch file starts is a console script of this package.
+    strings = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)}
+    launched = strings & {"simulator_node", "spectrum_node", "recorder_node"}
+    assert launched and launched <= set(_console_scripts())
+
+
+# ---------------------------------------------------------------- core imports without rclpy
+
+_BLOCKER = r"""
+import importlib, json, os, sys, traceback
+
+class _BlockRclpy:
+    def find_spec(self, name, path=None, target=None):
+        if name == "rclpy" or name.startswith("rclpy."):
+            raise ImportError(f"rclpy is blocked: core modules must not import {name}")
+        return None
+
+sys.meta_path.insert(0, _BlockRclpy())
+results = {}
+for module in json.loads(sys.argv[1]):
+    try:
+        importlib.import_module(module)
+        loaded = sorted(m for m in sys.modules if m == "rclpy" or m.startswith("rclpy."))
+        results[module] = "rclpy in sys.modules: %s" % loaded if loaded else ""
+    except BaseException:
+        results[module] = traceback.format_exc()
+print("@@RESULTS@@" + json.dumps(results))
+"""
+
+CORE_MODULES = _core_modules()
+
+
+@pytest.fixture(scope="module")
+def blocked_import_results() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
+    env["MPLBACKEND"] = "Agg"
+    proc = subprocess.run(
+        [sys.executable, "-c", _BLOCKER, json.dumps(CORE_MODULES)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        stdin=subprocess.DEVNULL,
+    )
+    marker = [line for line in proc.stdout.splitlines() if line.startswith("@@RESULTS@@")]
+    assert marker, f"import subprocess failed (rc={proc.returncode}):\n{proc.stderr}"
+    return json.loads(marker[-1][len("@@RESULTS@@") :])
+
+
+def test_core_module_list_is_sane():
+    assert "crank_sim" in CORE_MODULES
+    assert "crank_sim.cli" in CORE_MODULES
+    assert not [m for m in CORE_MODULES if m.startswith("crank_sim.nodes")]
+
+
+@pytest.mark.parametrize("module", CORE_MODULES)
+def test_core_module_imports_without_rclpy(module, blocked_import_results):
+    error = blocked_import_results[module]
+    assert not error, f"{module} failed to import with rclpy blocked:\n{error}"
