@@ -1,0 +1,208 @@
+"""Engine excitation of the twin: cylinder pressure and crank-pin forces (MODEL.md "Excitation").
+
+Closed cycle from IVC (at BDC) to EVO: single-zone first law with a polytropic exponent n and a
+Wiebe heat release, dp/dth = -n p V'/V + (n - 1)/V dQ/dth. It is linear in p, so the cycle is
+p_int * U + Q * H with U = (V_ivc/V)^n and H = (n - 1) V^-n int V^(n-1) x_b' dth. The gas
+exchange runs at the exhaust / intake pressure, joined by C-infinity blends (IVC, blow-down
+after EVO, valve overlap). The cycle pressure is thus p_int*A + Q*B + p_exh*C with three unit
+traces A, B, C. As p = P0 + load * P1_i it is tabulated once as a periodic (C2) cubic spline
+on a uniform grid and evaluated by one gather and Horner's rule. Kinematics: exact slider crank.
+SI units, angles in rad.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.integrate import cumulative_trapezoid
+from scipy.interpolate import CubicSpline
+
+from crank_sim.parameters import ParameterError, Parameters
+
+FOUR_PI = 4.0 * np.pi
+N_NODES = 4096  #: spline nodes per 720 deg cycle (power of two; 0.176 deg spacing)
+_SUB = 16  #: fine sub-steps per node interval for the heat-release integral
+_CYL = np.array([0, 1])
+IVC_BLEND_DEG = 40.0  #: intake -> compression blend width, centred on BDC (IVC)
+OVERLAP_BLEND_DEG = 60.0  #: exhaust -> intake blend width, centred on gas-exchange TDC
+
+
+@dataclass(frozen=True)
+class PinForces:
+    """Forces of the piston/conrod on both crank pins; arrays of shape (..., 2)."""
+
+    tangential: np.ndarray  #: N, along +tangential (direction of rotation)
+    radial: np.ndarray  #: N, outward radial (piston gas + inertia; no m_w R Omega^2)
+    gas_pressure: np.ndarray  #: Pa, absolute cylinder pressure
+
+
+def smoothstep(x: ArrayLike) -> np.ndarray:
+    """C-infinity step: exactly 0 for x <= 0, exactly 1 for x >= 1 (dimensionless)."""
+    x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
+    with np.errstate(divide="ignore"):
+        f0 = np.exp(-1.0 / x)
+        f1 = np.exp(-1.0 / (1.0 - x))
+    return f0 / (f0 + f1)
+
+
+class EngineExcitation:
+    """Gas and reciprocating-inertia forces of the two cylinders from the "engine" parameters.
+
+    ``cylinder_scale`` multiplies each cylinder's heat release (0 = misfire of that cylinder).
+    Cylinder i has cycle angle (theta - offset_i) mod 4 pi (offsets 0 and cylinder2_offset)
+    and its pin at theta - offset_i (both pins in phase for the 360 deg twin). The crankcase
+    pressure p_crankcase (1 bar) acts under the piston.
+    """
+
+    def __init__(self, params: Parameters, cylinder_scale: tuple[float, float] = (1.0, 1.0)):
+        self.R = float(params["R"])
+        self.conrod = float(params["conrod"])
+        self.lam = self.R / self.conrod
+        if self.lam >= 1.0:
+            raise ParameterError(f"parameter 'conrod' ({self.conrod} m) must exceed R ({self.R} m)")
+        self.area = 0.25 * np.pi * float(params["bore"]) ** 2  # m^2
+        self.v_swept = 2.0 * self.R * self.area  # m^3 per cylinder
+        self.v_c = self.v_swept / (float(params["compression_ratio"]) - 1.0)
+        self.displacement = 2.0 * self.v_swept  # m^3, engine
+        self.m_osc = float(params["m_osc"])
+        self.n = float(params["polytropic_n"])
+        self.p_cc = float(params["p_crankcase"])
+        self.p_int0 = float(params["p_intake_motored"])
+        self.dp_int = float(params["p_boost_full"]) - self.p_int0
+        self.p_exh0 = float(params["p_exhaust"])
+        self.dp_exh = float(params["p_exhaust_full"]) - self.p_exh0
+        self.q_full = float(params["heat_release_full"])
+        self.fmep = float(params["friction_mep"])
+        self.scale = np.asarray(cylinder_scale, dtype=float).reshape(2)
+        self.offsets = np.radians([0.0, float(params["cylinder2_offset"])])
+        self._same_pin = bool(np.isclose(np.cos(self.offsets[1]), 1.0))
+        self._wiebe = (float(params["wiebe_a"]), float(params["wiebe_m"]),
+                       np.radians(float(params["combustion_start"])),
+                       np.radians(float(params["combustion_duration"])))
+        self._evo = np.radians(float(params["exhaust_open"]))
+        self._blowdown = np.radians(float(params["blowdown_duration"]))
+        self._build_table()
+
+    # --- kinematics -------------------------------------------------------------------------
+    def piston_kinematics(self, theta: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Piston travel from TDC x (m), dx/dtheta (m/rad), d2x/dtheta2 (m/rad^2) at pin angle."""
+        s, c = np.sin(theta), np.cos(theta)
+        cb = np.sqrt(1.0 - (self.lam * s) ** 2)
+        x = self.R * (1.0 - c) + self.conrod * (1.0 - cb)
+        dx = self.R * s * (1.0 + self.lam * c / cb)
+        ddx = self.R * (c + self.lam * (c * c - s * s + self.lam**2 * s**4) / cb**3)
+        return x, dx, ddx
+
+    def piston_acceleration(
+        self, theta: ArrayLike, omega: ArrayLike, omega_dot: ArrayLike
+    ) -> np.ndarray:
+        """Piston acceleration away from the head, m/s^2: x'' Omega^2 + x' Omega'."""
+        _, dx, ddx = self.piston_kinematics(np.asarray(theta, dtype=float))
+        return ddx * np.square(omega) + dx * np.asarray(omega_dot)
+
+    def volume(self, cycle_angle: ArrayLike) -> np.ndarray:
+        """Cylinder volume, m^3, at crank angle (rad)."""
+        return self.v_c + self.area * self.piston_kinematics(np.asarray(cycle_angle))[0]
+
+    def burned_fraction(self, cycle_angle: ArrayLike) -> np.ndarray:
+        """Wiebe burned fraction x_b (not clipped at the end, tends to 1), angle in rad from
+        firing TDC, not wrapped."""
+        a, m, th0, dth = self._wiebe
+        t = np.clip((np.asarray(cycle_angle) - th0) / dth, 0.0, None)
+        return 1.0 - np.exp(-a * t ** (m + 1.0))
+
+    # --- pressure table ---------------------------------------------------------------------
+    def _unit_traces(self, psi: np.ndarray) -> np.ndarray:
+        """Unit traces A, B, C (columns) on an increasing grid psi in [-270, 450) deg (rad)."""
+        a, m, th0, dth = self._wiebe
+        vol = self.volume(psi)
+        u = ((self.v_c + self.v_swept) / vol) ** self.n
+        t = np.clip((psi - th0) / dth, 0.0, None)
+        dxb = a * (m + 1.0) / dth * t**m * np.exp(-a * t ** (m + 1.0))
+        h = (self.n - 1.0) * cumulative_trapezoid(vol ** (self.n - 1.0) * dxb, psi, initial=0.0)
+        h /= vol**self.n
+        ivc = -np.pi - np.radians(0.5 * IVC_BLEND_DEG)
+        w_c = smoothstep((psi - ivc) / np.radians(IVC_BLEND_DEG))
+        w_c *= 1.0 - smoothstep((psi - self._evo) / self._blowdown)
+        ovl = 2.0 * np.pi - np.radians(0.5 * OVERLAP_BLEND_DEG)
+        g = np.where(psi > 0.0, 1.0 - smoothstep((psi - ovl) / np.radians(OVERLAP_BLEND_DEG)), 0.0)
+        return np.stack([w_c * u + (1.0 - w_c) * (1.0 - g), w_c * h, (1.0 - w_c) * g], axis=-1)
+
+    def _build_table(self) -> None:
+        """Spline coefficients of p = P0 + load * P1_i, rows (P0, P1) x powers u^3..u^0."""
+        n = N_NODES
+        self._inv_h = n / FOUR_PI
+        psi = np.radians(-270.0) + FOUR_PI / (n * _SUB) * np.arange(n * _SUB)
+        abc = np.roll(self._unit_traces(psi)[::_SUB], -(3 * n) // 8, axis=0)  # from phi = 0
+        p0 = abc @ [self.p_int0, 0.0, self.p_exh0]
+        cols = [p0] + [abc @ [self.dp_int, self.q_full * k, self.dp_exh] for k in self.scale]
+        y = np.stack(cols, axis=-1)
+        phi = np.arange(n + 1) * (FOUR_PI / n)
+        c = CubicSpline(phi, np.vstack([y, y[:1]]), bc_type="periodic").c  # (4, n, 3)
+        c = c * (FOUR_PI / n) ** np.arange(3, -1, -1)[:, None, None]  # local u in [0, 1)
+        rows = [np.concatenate([c[:, :, 0], c[:, :, 0]], axis=1),  # P0, both cylinders
+                np.concatenate([c[:, :, 1], c[:, :, 2]], axis=1)]  # P1 of cylinder 1, 2
+        self._coef = np.ascontiguousarray(np.vstack(rows))  # (8, 2 n)
+
+    def _pressure(self, angle: np.ndarray, load: np.ndarray, cyl: np.ndarray) -> np.ndarray:
+        """Pressure, Pa, at cycle angle (rad, any real value); load and cylinder 0/1 broadcast."""
+        u = angle * self._inv_h
+        uf = np.floor(u)
+        u -= uf
+        i = uf.astype(np.intp)
+        i &= N_NODES - 1
+        i += cyl * N_NODES
+        c = self._coef.take(i, axis=1)
+        k3, k2, k1, k0 = (c[j] + load * c[j + 4] for j in range(4))
+        return ((k3 * u + k2) * u + k1) * u + k0
+
+    def pressure(self, cycle_angle: ArrayLike, load: ArrayLike, cylinder: int = 0) -> np.ndarray:
+        """Cylinder pressure, Pa abs, at cycle angle (rad, 0 = firing TDC) and load in [0, 1]."""
+        return self._pressure(np.asarray(cycle_angle, dtype=float),
+                              np.asarray(load, dtype=float), np.intp(cylinder))
+
+    # --- forces -----------------------------------------------------------------------------
+    def pin_forces(
+        self, theta: ArrayLike, omega: ArrayLike, omega_dot: ArrayLike, load: ArrayLike
+    ) -> PinForces:
+        """Pin forces, N, shape (..., 2), at nominal crank angle theta (rad, 0 = cylinder 1 at
+        firing TDC), speed omega (rad/s), acceleration omega_dot (rad/s^2), load in [0, 1]."""
+        th, om, omd, ld = (np.asarray(v, dtype=float) for v in (theta, omega, omega_dot, load))
+        pin = th[..., None] - self.offsets
+        p = self._pressure(pin, ld[..., None], _CYL)
+        ang = th[..., None] if self._same_pin else pin
+        s, c = np.sin(ang), np.cos(ang)
+        sb = self.lam * s
+        cb = np.sqrt(1.0 - sb * sb)
+        tang = s + c * sb / cb  # sin(th + beta)/cos(beta) = x'/R
+        rad = c - s * sb / cb  # cos(th + beta)/cos(beta)
+        ddx = c + self.lam * (c * c - s * s + sb * sb * s * s) / (cb * cb * cb)  # x''/R
+        acc = self.R * (ddx * (om * om)[..., None] + tang * omd[..., None])
+        force = (p - self.p_cc) * self.area - self.m_osc * acc  # along the bore, away from head
+        return PinForces(force * tang, -force * rad, np.broadcast_to(p, force.shape))
+
+    def indicated_torque(
+        self, theta: ArrayLike, omega: ArrayLike, omega_dot: ArrayLike, load: ArrayLike
+    ) -> np.ndarray:
+        """Crankshaft torque of gas and inertia forces, N m: R (F_t1 + F_t2)."""
+        return self.R * self.pin_forces(theta, omega, omega_dot, load).tangential.sum(axis=-1)
+
+    def mean_indicated_torque(self, rpm: float, load: float) -> float:
+        """Mean of indicated_torque, N m, over one 720 deg cycle at constant speed (rpm)."""
+        theta = np.arange(5760) * (FOUR_PI / 5760)
+        return float(np.mean(self.indicated_torque(theta, rpm * np.pi / 30.0, 0.0, load)))
+
+    def friction_torque(self) -> float:
+        """Friction torque, N m: friction_mep * displacement / (4 pi)."""
+        return self.fmep * self.displacement / FOUR_PI
+
+    def brake_torque(self, rpm: float, load: float) -> float:
+        """Mean brake torque, N m: mean indicated (net, incl. pumping) minus friction."""
+        return self.mean_indicated_torque(rpm, load) - self.friction_torque()
+
+    def peak_pressure(self, load: float) -> float:
+        """Highest cylinder pressure of either cylinder over the cycle, Pa."""
+        phi = np.radians(np.arange(0.0, 720.0, 0.01))
+        return float(max(self.pressure(phi, load, k).max() for k in (0, 1)))
