@@ -1,0 +1,125 @@
+"""Write a batch simulation result as a bag with the same topics and layouts as a live run.
+
+``result`` is duck-typed (``crank_sim.simulation.SimulationResult``): ``t`` (N,) s since
+the stream epoch on the sample grid, ``epoch_ns``, ``fs``, ``dofs``, ``q`` (N, ndof),
+``rpm`` (N,), ``load`` (N,). Messages are stamped in simulated time: log_time =
+publish_time = ``epoch_ns`` + time of the block's last sample (status messages: their
+own time), so ``ros2 bag play`` replays at the simulated rate. No DDS is involved.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from crank_sim import streams
+from crank_sim.bag.cdr import Codec, get_codec
+from crank_sim.bag.metadata import LATCHED_QOS, STREAM_QOS
+from crank_sim.bag.writer import BagWriter, StorageOptions
+
+
+def _topic(namespace: str, name: str) -> str:
+    return f"{namespace.rstrip('/')}/{name}"
+
+
+def _columns_index(dofs: tuple[str, ...], columns: tuple[str, ...]) -> list[int]:
+    missing = [c for c in columns[1:] if c not in dofs]
+    if missing:
+        raise ValueError(f"result has no DOF {missing[0]!r} (dofs: {', '.join(dofs)})")
+    return [dofs.index(c) for c in columns[1:]]
+
+
+def write_result_bag(
+    result: Any,
+    out_path: str | os.PathLike[str],
+    block_samples: int = 200,
+    status_rate: float = 20.0,
+    *,
+    namespace: str = streams.DEFAULT_NAMESPACE,
+    options: StorageOptions | None = None,
+    codec: Codec | None = None,
+    custom_data: dict[str, str] | None = None,
+) -> Path:
+    """Write ``result`` to a bag directory, or to one MCAP file if ``out_path`` ends in ``.mcap``.
+
+    Topics (under ``namespace``): ``angular_displacement`` and ``transverse_displacement``
+    (one block per ``block_samples`` samples, the last block may be shorter),
+    ``speed_rpm`` and ``load`` (Float64 at ``status_rate`` Hz, on the grid k / rate),
+    ``time_reference`` (Int64 = epoch_ns, once at the first sample). Returns the path.
+    """
+    if block_samples < 1:
+        raise ValueError(f"block_samples must be >= 1, got {block_samples}")
+    if not status_rate > 0:
+        raise ValueError(f"status_rate must be > 0 Hz, got {status_rate}")
+    t = np.asarray(result.t, dtype=np.float64)
+    q = np.asarray(result.q, dtype=np.float64)
+    rpm = np.asarray(result.rpm, dtype=np.float64)
+    load = np.asarray(result.load, dtype=np.float64)
+    n = t.shape[0]
+    if n == 0:
+        raise ValueError("result has no samples")
+    if q.shape[0] != n or rpm.shape[0] != n or load.shape[0] != n:
+        raise ValueError("result arrays t, q, rpm, load must have the same length")
+    dofs = tuple(result.dofs)
+    epoch_ns = int(result.epoch_ns)
+    fs = float(result.fs)
+    codec = codec or get_codec()
+
+    ang_cols = streams.angular_columns(dofs)
+    tr_cols = streams.transverse_columns()
+    ang_idx = _columns_index(dofs, ang_cols)
+    tr_idx = _columns_index(dofs, tr_cols)
+    topics = {
+        "ang": _topic(namespace, streams.TOPIC_ANGULAR),
+        "tr": _topic(namespace, streams.TOPIC_TRANSVERSE),
+        "rpm": _topic(namespace, streams.TOPIC_SPEED),
+        "load": _topic(namespace, streams.TOPIC_LOAD),
+        "ref": _topic(namespace, streams.TOPIC_TIME_REFERENCE),
+    }
+    custom = {"crank_sim.source": "batch", "crank_sim.fs": repr(fs),
+              "crank_sim.epoch_ns": str(epoch_ns), **(custom_data or {})}
+
+    def stamp(seconds: float) -> int:
+        return epoch_ns + int(round(seconds * 1e9))
+
+    bag = BagWriter(out_path, options, custom_data=custom)
+    try:
+        ft = streams.TYPE_FLOAT64_MULTI_ARRAY
+        bag.add_topic(topics["ref"], streams.TYPE_INT64, offered_qos_profiles=[LATCHED_QOS])
+        bag.add_topic(topics["ang"], ft, offered_qos_profiles=[STREAM_QOS])
+        bag.add_topic(topics["tr"], ft, offered_qos_profiles=[STREAM_QOS])
+        bag.add_topic(topics["rpm"], streams.TYPE_FLOAT64, offered_qos_profiles=[STREAM_QOS])
+        bag.add_topic(topics["load"], streams.TYPE_FLOAT64, offered_qos_profiles=[STREAM_QOS])
+
+        t0 = stamp(t[0])
+        bag.write(topics["ref"], codec.encode_int64(epoch_ns), t0, t0)
+        # Status grid k / status_rate covering [t[0], t[-1]].
+        k = math.ceil(t[0] * status_rate - 1e-9)
+        k_end = math.floor(t[-1] * status_rate + 1e-9)
+        for start in range(0, n, block_samples):
+            stop = min(start + block_samples, n)
+            t_last = t[stop - 1]
+            # Status messages due up to this block's end, at the sample at/before their time.
+            while k <= k_end and k / status_rate <= t_last + 1e-12:
+                ts = k / status_rate
+                i = int(np.searchsorted(t, ts + 0.5 / fs, side="right")) - 1
+                i = min(max(i, 0), n - 1)
+                st = stamp(ts)
+                bag.write(topics["rpm"], codec.encode_float64(rpm[i]), st, st)
+                bag.write(topics["load"], codec.encode_float64(load[i]), st, st)
+                k += 1
+            tt = t[start:stop, None]
+            ts_block = stamp(t_last)
+            ang = np.hstack([tt, q[start:stop][:, ang_idx]])
+            tr = np.hstack([tt, q[start:stop][:, tr_idx]])
+            bag.write(topics["ang"], codec.encode_block(ang_cols, ang), ts_block, ts_block)
+            bag.write(topics["tr"], codec.encode_block(tr_cols, tr), ts_block, ts_block)
+    except BaseException:
+        bag.close()
+        raise
+    bag.close()
+    return Path(out_path)

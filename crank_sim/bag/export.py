@@ -1,0 +1,110 @@
+"""``crank_sim bag export``: one topic of a bag to CSV or NPZ columns.
+
+Stream topics (Float64MultiArray blocks) are unpacked to one row per sample with
+the block columns (``t`` first) and ``time_ns`` = absolute time in ns
+(``epoch_ns`` from the bag's ``time_reference`` topic + ``t``). Scalar topics
+(Float64 / Int64) give ``log_time_ns, publish_time_ns, data``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from crank_sim import streams
+from crank_sim.bag.cdr import Codec, get_codec, msg_to_block
+from crank_sim.bag.reader import iter_messages, topic_types
+from crank_sim.bag.writer import BagError
+
+SCALAR_TYPES = (streams.TYPE_FLOAT64, streams.TYPE_INT64)
+
+
+def find_epoch_ns(path: str | os.PathLike[str], topic: str, codec: Codec) -> int | None:
+    """``time_reference`` of the stream's namespace (or any one in the bag), else None."""
+    types = topic_types(path)
+    ns = topic.rsplit("/", 1)[0]
+    own = f"{ns}/{streams.TOPIC_TIME_REFERENCE}"
+    refs = [own] if types.get(own) == streams.TYPE_INT64 else [
+        t for t, ty in types.items()
+        if t.endswith("/" + streams.TOPIC_TIME_REFERENCE) and ty == streams.TYPE_INT64
+    ]
+    for m in iter_messages(path, refs[:1]):
+        return int(codec.decode(m.type, m.data).data)
+    return None
+
+
+def read_topic(
+    path: str | os.PathLike[str], topic: str, codec: Codec | None = None
+) -> dict[str, np.ndarray]:
+    """Columns of ``topic`` as arrays (see module doc); scalars ``epoch_ns`` if known."""
+    codec = codec or get_codec()
+    types = topic_types(path)
+    if topic not in types:
+        raise BagError(f"topic {topic} is not in the bag (topics: {', '.join(sorted(types))})")
+    ty = types[topic]
+    out: dict[str, Any] = {}
+    if ty == streams.TYPE_FLOAT64_MULTI_ARRAY:
+        columns: tuple[str, ...] | None = None
+        blocks = []
+        for m in iter_messages(path, [topic]):
+            try:
+                cols, block = msg_to_block(codec.decode(m.type, m.data))
+            except streams.LayoutError as exc:
+                raise BagError(f"{topic}: block at log time {m.log_time} ns: {exc}") from exc
+            if columns is None:
+                columns = cols
+            elif cols != columns:
+                raise BagError(f"{topic}: columns change from {columns} to {cols}")
+            blocks.append(block)
+        if columns is None:
+            raise BagError(f"topic {topic} has no messages")
+        data = np.vstack(blocks)
+        epoch = find_epoch_ns(path, topic, codec)
+        if epoch is not None:
+            out["time_ns"] = epoch + np.round(data[:, 0] * 1e9).astype(np.int64)
+            out["epoch_ns"] = np.int64(epoch)
+        for j, c in enumerate(columns):
+            out[c] = data[:, j]
+        return out
+    if ty in SCALAR_TYPES:
+        logs, pubs, vals = [], [], []
+        for m in iter_messages(path, [topic]):
+            logs.append(m.log_time)
+            pubs.append(m.publish_time)
+            vals.append(codec.decode(m.type, m.data).data)
+        out["log_time_ns"] = np.array(logs, dtype=np.int64)
+        out["publish_time_ns"] = np.array(pubs, dtype=np.int64)
+        out["data"] = np.array(vals, dtype=np.float64 if ty == streams.TYPE_FLOAT64 else np.int64)
+        return out
+    raise BagError(f"topic {topic} has type {ty}; export handles stream blocks "
+                   f"({streams.TYPE_FLOAT64_MULTI_ARRAY}) and {', '.join(SCALAR_TYPES)}")
+
+
+def export_topic(
+    path: str | os.PathLike[str], topic: str, out: str | os.PathLike[str],
+    codec: Codec | None = None,
+) -> dict[str, Any]:
+    """Write ``topic`` to ``out`` (``.csv`` or ``.npz``); returns ``{rows, columns, out}``."""
+    out = Path(out)
+    if out.suffix not in (".csv", ".npz"):
+        raise BagError(f"--out must end in .csv or .npz, got {out.name}")
+    cols = read_topic(path, topic, codec)
+    series = {k: v for k, v in cols.items() if np.ndim(v) == 1}
+    names = list(series)
+    rows = len(next(iter(series.values()))) if series else 0
+    try:
+        if out.suffix == ".npz":
+            np.savez(out, **cols)
+        else:
+            table = np.empty(rows, dtype=[(n, series[n].dtype) for n in names])
+            for n in names:
+                table[n] = series[n]
+            fmt = ["%d" if np.issubdtype(series[n].dtype, np.integer) else "%.17g"
+                   for n in names]
+            np.savetxt(out, table, fmt=fmt, delimiter=",", header=",".join(names), comments="")
+    except OSError as exc:
+        raise BagError(f"cannot write {out}: {exc.strerror or exc}") from exc
+    return {"rows": rows, "columns": names, "out": str(out)}

@@ -1,0 +1,112 @@
+"""Reading crank_sim / rosbag2 MCAP bags with the ``mcap`` library (no rclpy needed)."""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.summary import Summary
+
+from crank_sim.bag.metadata import read_metadata
+from crank_sim.bag.writer import BagError
+
+_INDEX = re.compile(r"_(\d+)\.mcap$")
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    """One stored message, still serialized."""
+
+    topic: str
+    type: str
+    log_time: int
+    publish_time: int
+    sequence: int
+    data: bytes
+
+
+def _index(path: Path) -> tuple[int, str]:
+    m = _INDEX.search(path.name)
+    return (int(m.group(1)) if m else -1, path.name)
+
+
+def bag_files(path: str | os.PathLike[str]) -> list[Path]:
+    """Storage files of a bag: a ``.mcap`` path itself, or a directory's files in order.
+
+    For a directory, the files ``metadata.yaml`` lists (that exist), plus any other
+    ``*.mcap`` on disk (a crash right after a split), sorted by split index.
+    """
+    p = Path(path)
+    if p.is_file():
+        return [p]
+    if not p.is_dir():
+        raise BagError(f"no bag at {p}")
+    files: dict[str, Path] = {}
+    info = read_metadata(p)
+    for rel in (info or {}).get("relative_file_paths") or []:
+        if (p / rel).is_file():
+            files[str(rel)] = p / rel
+    for f in p.glob("*.mcap"):
+        files.setdefault(f.name, f)
+    if not files:
+        raise BagError(f"{p} holds no .mcap storage file")
+    return sorted(files.values(), key=_index)
+
+
+def read_summary(path: Path) -> Summary:
+    """The summary section of a complete MCAP file; BagError if the file is incomplete."""
+    try:
+        with open(path, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+    except (McapError, OSError, ValueError, EOFError) as exc:
+        raise BagError(
+            f"{path} is incomplete or damaged ({exc}); run 'crank_sim bag recover' on the bag"
+        ) from exc
+    if summary is None:
+        raise BagError(f"{path} has no summary; run 'crank_sim bag recover' on the bag")
+    return summary
+
+
+def is_complete(path: Path) -> bool:
+    """Whether ``path`` is a finished MCAP file with a readable summary."""
+    try:
+        read_summary(path)
+    except BagError:
+        return False
+    return True
+
+
+def iter_messages(
+    path: str | os.PathLike[str], topics: Iterable[str] | None = None
+) -> Iterator[RawMessage]:
+    """Messages of a bag (files in split order, log-time order within a file)."""
+    wanted = list(topics) if topics is not None else None
+    for f in bag_files(path):
+        read_summary(f)  # fail early and clearly on an unfinished file
+        with open(f, "rb") as fh:
+            reader = make_reader(fh)
+            for schema, channel, msg in reader.iter_messages(topics=wanted, log_time_order=True):
+                yield RawMessage(
+                    channel.topic,
+                    schema.name if schema is not None else "",
+                    msg.log_time,
+                    msg.publish_time,
+                    msg.sequence,
+                    msg.data,
+                )
+
+
+def topic_types(path: str | os.PathLike[str]) -> dict[str, str]:
+    """``{topic: type}`` over all files of a bag."""
+    out: dict[str, str] = {}
+    for f in bag_files(path):
+        s = read_summary(f)
+        for ch in s.channels.values():
+            schema = s.schemas.get(ch.schema_id)
+            out.setdefault(ch.topic, schema.name if schema else "")
+    return out

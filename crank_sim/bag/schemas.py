@@ -1,0 +1,138 @@
+"""Message definitions (rosbag2 ``ros2msg`` schema text) and RIHS01 type hashes.
+
+Definition text comes from the installed ``.msg`` files (``<prefix>/share/<pkg>/msg``,
+found with ``ament_index_python`` or, without it, under ``AMENT_PREFIX_PATH`` and
+``sys.prefix``); if a type is not installed, from the built-in copy in
+:mod:`crank_sim.bag._builtin_msgs` (the types crank_sim itself writes). The full
+text is assembled as rosbag2's ``LocalMessageDefinitionSource`` does: the
+top-level text, then every dependency (sorted, depth first, each once) after a
+line of 80 ``=`` and ``MSG: pkg/Type``.
+
+The type hash comes from the installed type description (``share/<pkg>/msg/<Type>.json``,
+key ``type_hashes``), else the built-in table; live recording takes it from the
+publisher's endpoint info instead.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import sys
+from functools import cache
+from pathlib import Path
+
+from crank_sim.bag import _builtin_msgs
+
+SEPARATOR = "=" * 80
+SCHEMA_ENCODING = "ros2msg"
+
+# rosbag2: field types at line starts ("foo_msgs/Bar" in "foo_msgs/Bar[] bar").
+_FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
+_PRIMITIVES = frozenset(
+    "bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 int64 uint64 string"
+    .split()
+)
+_NAME = r"[a-zA-Z][a-zA-Z0-9_]*"
+_TYPE2 = re.compile(rf"^({_NAME})/({_NAME})$")
+_TYPE3 = re.compile(rf"^({_NAME})/({_NAME})/({_NAME})$")
+
+
+class DefinitionNotFoundError(LookupError):
+    """No ``.msg`` definition is installed or built in for a type."""
+
+
+def split_type(type_name: str) -> tuple[str, str, str]:
+    """Split ``pkg/msg/Type`` or ``pkg/Type`` into ``(pkg, 'msg', Type)``."""
+    if m := _TYPE3.match(type_name):
+        return m.group(1), m.group(2), m.group(3)
+    if m := _TYPE2.match(type_name):
+        return m.group(1), "msg", m.group(2)
+    raise ValueError(f"not a ROS type name: {type_name!r}")
+
+
+def full_type(type_name: str) -> str:
+    """Canonical ``pkg/msg/Type`` form."""
+    return "/".join(split_type(type_name))
+
+
+def _share_dirs(package: str) -> list[Path]:
+    dirs: list[Path] = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        dirs.append(Path(get_package_share_directory(package)))
+    except Exception:  # not installed, or package unknown to the index
+        pass
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    prefixes.append(sys.prefix)
+    dirs.extend(Path(p) / "share" / package for p in prefixes)
+    return dirs
+
+
+def _installed_file(type_name: str, suffix: str) -> Path | None:
+    package, ns, name = split_type(type_name)
+    for share in _share_dirs(package):
+        path = share / ns / f"{name}{suffix}"
+        if path.is_file():
+            return path
+    return None
+
+
+@cache
+def msg_text(type_name: str) -> str:
+    """The ``.msg`` text of one type (installed file, else built-in copy)."""
+    path = _installed_file(type_name, ".msg")
+    if path is not None:
+        return path.read_text(encoding="utf-8")
+    text = _builtin_msgs.MSG_TEXT.get(full_type(type_name))
+    if text is None:
+        raise DefinitionNotFoundError(f"no .msg definition found for {type_name}")
+    return text
+
+
+def msg_dependencies(text: str, package: str) -> list[str]:
+    """Non-primitive field types of a ``.msg`` text as ``pkg/Type``, sorted like rosbag2."""
+    deps: set[str] = set()
+    for m in _FIELD_TYPE.finditer(text):
+        t = m.group(1)
+        if t in _PRIMITIVES:
+            continue
+        deps.add(t if "/" in t else f"{package}/{t}")
+    return sorted(deps)
+
+
+@cache
+def message_definition(type_name: str) -> str:
+    """Full concatenated ``ros2msg`` definition of ``type_name`` as rosbag2 writes it."""
+    seen: set[str] = set()
+
+    def append(name: str, depth: int) -> str:
+        if depth <= 0:
+            raise RecursionError(f"definition of {type_name} nests too deeply")
+        package = split_type(name)[0]
+        text = msg_text(name)
+        out = text
+        for dep in msg_dependencies(text, package):
+            if dep not in seen:
+                seen.add(dep)
+                out += f"\n{SEPARATOR}\nMSG: {dep}\n" + append(dep, depth - 1)
+        return out
+
+    return append(type_name, 50)
+
+
+@cache
+def type_hash(type_name: str) -> str:
+    """RIHS01 hash string of ``type_name``, or ``''`` if unknown."""
+    full = full_type(type_name)
+    path = _installed_file(type_name, ".json")
+    if path is not None:
+        try:
+            desc = json.loads(path.read_text(encoding="utf-8"))
+            for entry in desc.get("type_hashes", []):
+                if entry.get("type_name") == full:
+                    return str(entry["hash_string"])
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+    return _builtin_msgs.TYPE_HASH.get(full, "")

@@ -1,0 +1,70 @@
+"""``crank_sim bag info|export|recover``: inspect, unpack and repair recorded bags."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from crank_sim.cli import CliError
+
+
+def _info(args: argparse.Namespace) -> int:
+    from crank_sim.bag.info import bag_info, format_info
+    from crank_sim.bag.writer import BagError
+
+    try:
+        info = bag_info(args.bag)
+    except BagError as exc:
+        raise CliError(str(exc)) from None
+    print(json.dumps(info, indent=2) if args.json else format_info(info))
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from crank_sim.bag.export import export_topic
+    from crank_sim.bag.writer import BagError
+
+    try:
+        res = export_topic(args.bag, args.topic, args.out)
+    except BagError as exc:
+        raise CliError(str(exc)) from None
+    print(f"wrote {res['rows']} rows [{','.join(res['columns'])}] to {res['out']}")
+    return 0
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from crank_sim.bag.recover import recover_bag
+    from crank_sim.bag.writer import BagError
+
+    try:
+        rep = recover_bag(args.bag, keep_damaged=not args.discard_damaged)
+    except BagError as exc:
+        raise CliError(str(exc)) from None
+    for f in rep.files:
+        note = f" ({f.note})" if f.note else ""
+        print(f"{f.path}: {f.status}, {f.messages} messages{note}")
+    print(f"{rep.path}: {rep.message_count} messages, {rep.recovered} file(s) rebuilt")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``bag`` with its sub-commands ``info``, ``export`` and ``recover``."""
+    bag = subparsers.add_parser("bag", help="inspect, export and recover recorded bags")
+    sub = bag.add_subparsers(dest="bag_command", metavar="BAG_COMMAND", required=True)
+
+    p = sub.add_parser("info", help="topics, types, counts, duration, sample rate, gaps")
+    p.add_argument("bag", metavar="DIR", help="bag directory (or a single .mcap file)")
+    p.add_argument("--json", action="store_true", help="print the facts as JSON")
+    p.set_defaults(func=_info)
+
+    p = sub.add_parser("export", help="one topic to CSV or NPZ columns (streams unpacked)")
+    p.add_argument("bag", metavar="DIR", help="bag directory (or a single .mcap file)")
+    p.add_argument("--topic", required=True, metavar="T", help="e.g. /crank/angular_displacement")
+    p.add_argument("--out", required=True, metavar="F", help="output file, .csv or .npz")
+    p.set_defaults(func=_export)
+
+    p = sub.add_parser("recover", help="rebuild a bag whose recorder was killed")
+    p.add_argument("bag", metavar="DIR", help="bag directory (or a single .mcap file)")
+    p.add_argument("--discard-damaged", action="store_true",
+                   help="delete the damaged originals instead of keeping <file>.damaged")
+    p.set_defaults(func=_recover)

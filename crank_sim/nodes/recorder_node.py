@@ -1,0 +1,314 @@
+"""recorder_node: record the crank topics to a rosbag2-compatible MCAP bag.
+
+Subscribes with raw (serialized) subscriptions and writes the CDR bytes as they
+arrive, without deserialising: ``log_time`` = receipt (the middleware's
+``received_timestamp``, or the node clock under ``use_sim_time``),
+``publish_time`` = the publisher's ``source_timestamp``, MCAP ``sequence`` = the
+publication sequence number. Topics: the ``topics`` parameter, or by default
+every topic under the node's namespace (``/crank`` if the node has none) plus
+``/diagnostics``, discovered every ``discovery_period`` s. Each topic is recorded
+with its publishers' offered QoS and type hash (from graph introspection) and
+subscribed reliable / transient-local when all publishers offer that (as
+rosbag2 does). Written / dropped counts go to ``/diagnostics``; dropped counts
+messages the writer could not take and gaps in publication sequence numbers.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+from collections.abc import Callable
+from datetime import datetime
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from crank_sim import streams
+from crank_sim.bag.metadata import qos_from_rclpy
+from crank_sim.bag.writer import BagError, BagWriter, Opener, StorageOptions
+
+NODE_NAME = "recorder"
+
+
+def default_bag_dir() -> str:
+    """``crank_bag_YYYYmmdd-HHMMSS`` in the current directory (as rosbag2 names bags)."""
+    return datetime.now().strftime("crank_bag_%Y%m%d-%H%M%S")
+
+
+def _desc(text: str, ptype: int | None = None) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=text, read_only=True)
+    if ptype is not None:
+        d.type = ptype
+    return d
+
+
+class RecorderNode(Node):
+    """Bag recorder; ``close()`` finishes the bag (call it in a ``finally``).
+
+    ``bag_dir`` overrides the ``bag_dir`` parameter; ``node_kwargs`` (``context``,
+    ``namespace``, ``parameter_overrides`` ...) go to :class:`rclpy.node.Node`.
+    ``opener`` is passed to :class:`~crank_sim.bag.writer.BagWriter` (tests).
+    """
+
+    def __init__(
+        self,
+        bag_dir: str | None = None,
+        *,
+        node_name: str = NODE_NAME,
+        opener: Opener | None = None,
+        **node_kwargs: Any,
+    ) -> None:
+        super().__init__(node_name, **node_kwargs)
+        p = self.declare_parameter
+        p("bag_dir", "", _desc("Bag directory to create (default crank_bag_<date>-<time>)"))
+        p("topics", [], _desc("Topics to record; empty = <namespace>/* and /diagnostics",
+                              ParameterType.PARAMETER_STRING_ARRAY))
+        p("compression", "zstd", _desc("Chunk compression: zstd, lz4 or none"))
+        p("chunk_size", 768 * 1024, _desc("Uncompressed chunk size in bytes"))
+        p("flush_period", 0.5, _desc("Max age (s) of unflushed data: the data at risk on a crash"))
+        p("fsync", False, _desc("fsync after each flush (power-loss safety)"))
+        p("max_bag_size", 0, _desc("Split files at this size in bytes (0 = never)"))
+        p("max_bag_duration", 0.0, _desc("Split files after this many seconds (0 = never)"))
+        p("discovery_period", 1.0, _desc("Seconds between topic discovery passes"))
+        p("diagnostics_period", 1.0, _desc("Seconds between /diagnostics reports"))
+        p("queue_depth", 1000, _desc("Subscription queue depth (KEEP_LAST)"))
+        g = self._param
+
+        options = StorageOptions(
+            compression=str(g("compression")),
+            chunk_size=int(g("chunk_size")),
+            flush_period=float(g("flush_period")),
+            max_file_size=int(g("max_bag_size")),
+            max_file_duration=float(g("max_bag_duration")),
+            fsync=bool(g("fsync")),
+        )
+        ns = self.get_namespace()
+        self._prefix = ns.rstrip("/") if ns != "/" else streams.DEFAULT_NAMESPACE
+        self._explicit = {self._resolve(t) for t in g("topics") if t}
+        self.bag_dir = bag_dir or str(g("bag_dir")) or default_bag_dir()
+        self._writer = BagWriter(
+            self.bag_dir, options, custom_data={"crank_sim.source": "recorder_node"},
+            opener=opener,
+        )
+        self._depth = max(1, int(g("queue_depth")))
+        self._subs: dict[str, Any] = {}
+        self._warned: set[str] = set()
+        self._last_seq: dict[tuple[str, bytes], int] = {}
+        self._lost = 0  # sequence-number gaps (lost before reaching us)
+        self._dropped = 0  # received but not written
+        self._closed = False
+        self._sim_time = bool(g("use_sim_time"))
+        self._diag_pub = self.create_publisher(DiagnosticArray, streams.TOPIC_DIAGNOSTICS, 10)
+        flush_tick = min(0.25, max(0.02, options.flush_period / 4))
+        self._timers = [
+            self.create_timer(flush_tick, self._on_flush_timer),
+            self.create_timer(max(0.05, float(g("discovery_period"))), self._discover),
+            self.create_timer(max(0.05, float(g("diagnostics_period"))), self._publish_diagnostics),
+        ]
+        self.get_logger().info(f"recording to {self.bag_dir}")
+        self._discover()
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def writer(self) -> BagWriter:
+        return self._writer
+
+    @property
+    def written(self) -> int:
+        return self._writer.message_count
+
+    @property
+    def dropped(self) -> int:
+        """Messages lost: not writable (writer failed) plus publication sequence gaps."""
+        return self._dropped + self._lost
+
+    @property
+    def topics(self) -> list[str]:
+        return sorted(self._subs)
+
+    # ------------------------------------------------------------------ lifecycle
+    def close(self) -> None:
+        """Finish the bag (idempotent). Safe after shutdown: it does not publish."""
+        if self._closed:
+            return
+        self._closed = True
+        for t in self._timers:
+            t.cancel()
+        try:
+            self._writer.close()
+        except BagError as exc:
+            self.get_logger().error(str(exc))
+        self.get_logger().info(
+            f"bag {self.bag_dir} closed: {self._writer.message_count} messages written, "
+            f"{self.dropped} dropped"
+        )
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+    # ------------------------------------------------------------------ internals
+    def _param(self, name: str) -> Any:
+        return self.get_parameter(name).value
+
+    def _resolve(self, topic: str) -> str:
+        return topic if topic.startswith("/") else f"{self._prefix}/{topic}"
+
+    def _wanted(self, name: str) -> bool:
+        if self._explicit:
+            return name in self._explicit
+        return name.startswith(self._prefix + "/") or name == streams.TOPIC_DIAGNOSTICS
+
+    def _warn_once(self, key: str, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.get_logger().warning(text)
+
+    def _discover(self) -> None:
+        if self._closed or self._writer.error is not None:
+            return
+        for name, types in self.get_topic_names_and_types():
+            if name in self._subs or not self._wanted(name):
+                continue
+            if len(types) != 1:
+                self._warn_once(name, f"not recording {name}: several types {types}")
+                continue
+            infos = self.get_publishers_info_by_topic(name)
+            if not infos:
+                continue  # wait for a publisher: its QoS decides how to subscribe
+            type_name = types[0]
+            try:
+                pkg, ns, leaf = type_name.split("/")
+                msg_cls = getattr(importlib.import_module(f"{pkg}.{ns}"), leaf)
+            except (ValueError, ImportError, AttributeError):
+                self._warn_once(name, f"not recording {name}: type {type_name} not installed")
+                continue
+            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+            latched = all(
+                i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos
+            )
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST,
+                depth=self._depth,
+                reliability=ReliabilityPolicy.RELIABLE if reliable
+                else ReliabilityPolicy.BEST_EFFORT,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                else DurabilityPolicy.VOLATILE,
+            )
+            type_hash = str(infos[0].topic_type_hash)
+            try:
+                self._writer.add_topic(
+                    name, type_name,
+                    offered_qos_profiles=[qos_from_rclpy(i.qos_profile) for i in infos],
+                    type_hash=type_hash if type_hash.startswith("RIHS01_") else None,
+                )
+            except BagError as exc:
+                self._warn_once("writer", f"cannot record {name}: {exc}")
+                return
+            self._subs[name] = self.create_subscription(
+                msg_cls, name, self._callback(name), qos, raw=True
+            )
+            self.get_logger().info(f"recording {name} [{type_name}]")
+
+    def _callback(self, topic: str) -> Callable[[bytes, dict[str, Any]], None]:
+        def on_message(data: bytes, info: dict[str, Any]) -> None:
+            self._on_message(topic, data, info)
+
+        return on_message
+
+    def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
+        if self._closed:
+            return
+        if self._sim_time:
+            recv = self.get_clock().now().nanoseconds
+        else:
+            recv = int(info.get("received_timestamp") or 0) or time.time_ns()
+        pub = int(info.get("source_timestamp") or 0) or recv
+        seq = info.get("publication_sequence_number")
+        gid = info.get("publisher_gid")
+        if seq is not None and gid:
+            key = (topic, bytes(gid.get("data", b"")))
+            last = self._last_seq.get(key)
+            if last is not None and seq > last + 1:
+                self._lost += seq - last - 1
+            self._last_seq[key] = max(seq, last or 0)
+        if self._writer.error is not None:
+            self._dropped += 1
+            return
+        try:
+            self._writer.write(topic, data, recv, pub, seq or 0)
+        except BagError as exc:
+            self._dropped += 1
+            self.get_logger().error(f"recording stopped: {exc}")
+
+    def _on_flush_timer(self) -> None:
+        if self._closed or self._writer.error is not None:
+            return
+        try:
+            self._writer.maybe_flush()
+        except BagError as exc:
+            self.get_logger().error(f"recording stopped: {exc}")
+
+    def _publish_diagnostics(self) -> None:
+        if self._closed:
+            return
+        err = self._writer.error
+        if err is not None:
+            level, text = DiagnosticStatus.ERROR, f"write failed: {err}"
+        elif self.dropped:
+            level, text = DiagnosticStatus.WARN, f"{self.dropped} messages dropped"
+        else:
+            level, text = DiagnosticStatus.OK, "recording"
+        files = self._writer.files
+        values = {
+            "bag_dir": self.bag_dir,
+            "file": str(files[-1]) if files else "",
+            "topics": ",".join(self.topics),
+            "written": self._writer.message_count,
+            "durable": self._writer.durable_count,
+            "dropped": self.dropped,
+            "dropped_unwritable": self._dropped,
+            "dropped_sequence_gaps": self._lost,
+            "bytes": self._writer.bytes_written,
+        }
+        status = DiagnosticStatus(
+            level=level,
+            name=f"{self.get_fully_qualified_name()}: bag recorder",
+            message=text,
+            hardware_id="",
+            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()],
+        )
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [status]
+        self._diag_pub.publish(msg)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``recorder_node``; SIGINT/SIGTERM finish the bag."""
+    rclpy.init(args=args)
+    node: RecorderNode | None = None
+    try:
+        node = RecorderNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except BagError as exc:
+        print(f"recorder_node: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
