@@ -107,16 +107,16 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     _p("k_tt12", 2.0e7, "N/m", 0.0, 1e12,
        "tangential bending cross stiffness (enters as -k_tt12)"),
     _p("k_tt22", 1.2e8, "N/m", 1.0, 1e12, "tangential bending stiffness of crank 2"),
-    _p("k_t1th", 3.0e5, "N/rad", -1e12, 1e12, "bending-torsion coupling, crank 1 tangential"),
-    _p("k_t2th", 3.0e5, "N/rad", -1e12, 1e12, "bending-torsion coupling, crank 2 tangential"),
+    _p("k_t1th", 1.0e6, "N/rad", -1e12, 1e12, "bending-torsion coupling, crank 1 tangential"),
+    _p("k_t2th", 1.0e6, "N/rad", -1e12, 1e12, "bending-torsion coupling, crank 2 tangential"),
     _p("k_thth", 1.2e5, "N m/rad", 1.0, 1e10, "torsional stiffness between the two stations"),
     _p("coupling", True, "", None, None,
        "bending-torsional coupling on (k_t1th, k_t2th and m_w R terms) or off"),
     # --- torsional vibration damper ---
     ParamSpec("damper", "rubber", "", "damper type", choices=DAMPER_TYPES, group="damper"),
     _p("I_TVD", 2.0e-3, "kg m^2", 1e-7, 1.0, "damper ring inertia", "damper"),
-    _p("k_TVD", 2.26e4, "N m/rad", 0.0, 1e9, "damper rubber torsional stiffness", "damper"),
-    _p("c_TVD", 1.4, "N m s/rad", 0.0, 1e6, "damper rubber damping", "damper"),
+    _p("k_TVD", 1.98e4, "N m/rad", 0.0, 1e9, "damper rubber torsional stiffness", "damper"),
+    _p("c_TVD", 1.26, "N m s/rad", 0.0, 1e6, "damper rubber damping", "damper"),
     _p("I_TVD2", 1.0e-3, "kg m^2", 1e-7, 1.0, "second ring inertia (wideband)", "damper"),
     _p("k_TVD2", 2.5e4, "N m/rad", 0.0, 1e9, "second ring stiffness (wideband)", "damper"),
     _p("c_TVD2", 1.0, "N m s/rad", 0.0, 1e6, "second ring damping (wideband)", "damper"),
@@ -228,7 +228,8 @@ def load_yaml(path: str | Path, node_name: str = NODE_NAME) -> dict[str, Any]:
     except OSError as exc:
         raise ParameterError(f"config '{path}': cannot read ({exc.strerror})") from None
     except yaml.YAMLError as exc:
-        raise ParameterError(f"config '{path}': not valid YAML ({exc})".replace("\n", " ")) from None
+        detail = str(exc).replace("\n", " ")
+        raise ParameterError(f"config '{path}': not valid YAML ({detail})") from None
     if not isinstance(doc, dict):
         raise ParameterError(f"config '{path}': expected a mapping '{node_name}: ros__parameters:'")
     for key, section in doc.items():

@@ -28,8 +28,15 @@ class CliError(Exception):
     """A user error: reported as ``crank_sim: error: <message>``, exit code 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``crank_sim: error: ...`` and exit code 2."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        self.exit(2, f"crank_sim: error: {self.prog}: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="crank_sim",
         description="Coupled bending-torsional crankshaft vibration simulator (Chilinski 2016).",
     )

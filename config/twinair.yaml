@@ -1,0 +1,80 @@
+# crank_sim default engine: Fiat TwinAir 875 cm^3 two-cylinder (360 deg twin), on a
+# test bench with a speed-controlled dynamometer. A ROS 2 params file:
+#   ros2 run crank_sim simulator_node --ros-args -r __ns:=/crank --params-file twinair.yaml
+#   crank_sim run --config config/twinair.yaml
+# "/**/crank_sim" matches the node "crank_sim" in any namespace (default /crank);
+# a bare "crank_sim:" key would only match a node in the root namespace.
+# These values equal the built-in defaults (crank_sim/parameters.py; a test keeps them
+# equal). Public data: bore, stroke, compression ratio, 145 N m at 1900 rpm,
+# 62.5 kW at 5500 rpm. Everything marked "estimate" is not published.
+/**/crank_sim:
+  ros__parameters:
+    # --- crank train inertia ---
+    m_w: 1.2          # kg, estimate: big-end share of a ~0.45 kg rod (2/3) + pin + web unbalance
+    R: 0.043          # m, public: stroke 86 mm / 2
+    I_kL: 0.075       # kg m^2, estimate: flywheel (0.05-0.1) + rear crank share; flywheel side
+    I_kP: 6.0e-3      # kg m^2, estimate: pulley + hub (2.5e-3) + gear + front throw share
+    # --- shaft stiffness K_s (paper eq. 2) ---
+    k_nn11: 3.0e8     # N/m, estimate: radial pin stiffness of a short car crank throw
+    k_nn12: 6.0e7     # N/m, estimate: 20 % cross coupling through the middle journal
+    k_nn22: 3.0e8     # N/m, estimate: second throw identical to the first
+    k_tt11: 1.2e8     # N/m, estimate: tangential (web bending) stiffness, softer than radial
+    k_tt12: 2.0e7     # N/m, estimate: ~17 % cross coupling
+    k_tt22: 1.2e8     # N/m, estimate: second throw identical
+    k_t1th: 1.0e6     # N/rad, estimate: web bending taking part in crank twist; lowers the
+                      # condensed torsional stiffness by ~17 % (K_s stays positive definite)
+    k_t2th: 1.0e6     # N/rad, estimate: as k_t1th
+    k_thth: 1.2e5     # N m/rad, estimate: two throws (~4e5 each, range 2-6e5) and the
+                      # snout in series; puts the first torsional mode at ~670 Hz undamped
+    coupling: true    # the paper's coupled model; false = "without coupling" case
+    # --- torsional vibration damper (rubber, 1 DOF, paper Fig. 1) ---
+    damper: rubber
+    I_TVD: 2.0e-3     # kg m^2, estimate: ring 1-3e-3; mass ratio to I_kP 0.33
+    k_TVD: 1.98e4     # N m/rad, tuned f_d = f_n / (1 + mu) = 500 Hz to the 667 Hz mode
+    c_TVD: 1.26       # N m s/rad, rubber damping ratio 0.10 (range 0.05-0.15)
+    I_TVD2: 1.0e-3    # kg m^2, wideband second ring, estimate
+    k_TVD2: 2.5e4     # N m/rad, second ring tuned near 800 Hz (second torsional mode)
+    c_TVD2: 1.0       # N m s/rad, rubber damping ratio 0.10
+    c_visc: 7.0       # N m s/rad, Houdaille: zeta_opt = 1/sqrt(2(1+mu)(2+mu)) = 0.40
+    # --- structural damping and boundary ---
+    damping_model: modal
+    zeta_s: 0.02      # steel crankshaft in oil-film bearings: 1-3 % per mode
+    rayleigh_alpha: 0.0   # 1/s, used when damping_model: rayleigh
+    rayleigh_beta: 1.0e-5 # s, used when damping_model: rayleigh
+    boundary: driveline
+    k_d: 5.0e3        # N m/rad, estimate: bench cardan shaft + coupling; ~38 Hz driveline mode
+    c_d: 4.0          # N m s/rad, driveline damping ratio ~0.1
+    # --- engine excitation ---
+    bore: 0.0805      # m, public: 80.5 mm; with the 86 mm stroke 875.4 cm^3
+    conrod: 0.145     # m, estimate in the 135-150 mm range; lambda = R/l = 0.297
+    compression_ratio: 10.0   # public, 10:1
+    m_osc: 0.52       # kg, estimate: piston 0.30 + pin 0.08 + rings 0.02 + 1/3 of the rod
+    p_boost_full: 2.1e5       # Pa, estimate: ~1.1 bar boost, needed for 20.8 bar BMEP at 1900 rpm
+    p_intake_motored: 0.35e5  # Pa, closed-throttle equivalent at zero load (MultiAir
+                              # early intake closing pumps less than a throttle)
+    p_exhaust: 1.05e5         # Pa, back pressure at zero load, just above atmospheric
+    p_exhaust_full: 1.8e5     # Pa, estimate: upstream of the turbine, low speed, wastegate shut
+    p_crankcase: 1.0e5        # Pa, vented crankcase under the piston
+    exhaust_open: 130.0       # deg after firing TDC: exhaust opens 50 deg before BDC, typical
+    blowdown_duration: 70.0   # deg, blow-down mostly over ~20 deg after BDC
+    polytropic_n: 1.32        # one exponent for compression and expansion, wall loss folded in
+    heat_release_full: 2030.0 # J, calibrated to 145 N m brake at 1900 rpm (75 % of fuel energy)
+    wiebe_a: 5.0              # standard; x_b = 0.993 at the end of combustion
+    wiebe_m: 2.0              # standard form factor; smooth start of combustion
+    combustion_start: -12.0   # deg, calibrated: 50 % burned at 16.5 deg ATDC (knock-limited)
+    combustion_duration: 55.0 # deg, calibrated: peak pressure 88 bar at 21.7 deg ATDC
+    cylinder2_offset: 360.0   # deg, public: 360 deg twin, cylinder 2 fires one turn later
+    friction_mep: 1.5e5       # Pa, assumption: 1.5 bar FMEP (pumping modelled separately),
+                              # 10.4 N m; indicated 155.6 N m - 10.4 = 145 N m brake
+    # --- run ---
+    fs: 20000.0               # Hz, integration and output rate
+    speed_rpm: 1000.0         # rpm, initial speed command
+    load: 0.0                 # initial load command (0 motored .. 1 full load)
+    max_speed_rate: 1000.0    # rpm/s, a crankshaft on a bench cannot jump speed
+    max_load_rate: 5.0        # 1/s, load ramp limit
+    # --- simulator node ---
+    block_period: 0.01        # s of simulated time per published block (200 samples)
+    time_scale: 1.0           # 1 = real time; 0 = as fast as possible; != 1 publishes /clock
+    status_rate: 20.0         # Hz, speed_rpm and load topics
+    diagnostics_rate: 1.0     # Hz, /diagnostics
+    max_catch_up: 0.5         # s, largest lag simulated at once after a stall

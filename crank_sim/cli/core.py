@@ -1,0 +1,189 @@
+"""``crank_sim modes`` and ``crank_sim simulate``: analysis and batch runs on the core."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from crank_sim.parameters import DAMPER_TYPES, Parameters, build_parameters, parse_set
+
+
+def add_model_options(p: argparse.ArgumentParser) -> None:
+    """The options every model-based command shares."""
+    p.add_argument("--config", metavar="F", help="ROS 2 params file (default: built-in TwinAir)")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                   help="override one parameter (repeatable); see README for keys and ranges")
+    p.add_argument("--no-coupling", action="store_true",
+                   help="drop the bending-torsional coupling (paper's uncoupled case)")
+    p.add_argument("--damper", choices=DAMPER_TYPES, help="damper type (overrides config)")
+
+
+def parameters_from_args(args: argparse.Namespace, extra: dict | None = None) -> Parameters:
+    """Defaults < --config < --set < explicit flags; raises ParameterError naming the key."""
+    overrides: dict = dict(parse_set(args.set))
+    if args.no_coupling:
+        overrides["coupling"] = False
+    if args.damper:
+        overrides["damper"] = args.damper
+    overrides.update(extra or {})
+    return build_parameters(args.config, overrides)
+
+
+def parse_range(text: str, name: str) -> tuple[float, float]:
+    """'A:B' -> (A, B) as floats; CliError naming the option otherwise."""
+    from crank_sim.cli import CliError
+
+    try:
+        a, b = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise CliError(f"{name} '{text}': expected A:B with two numbers") from None
+    if not (np.isfinite(a) and np.isfinite(b)):
+        raise CliError(f"{name} '{text}': values must be finite")
+    return a, b
+
+
+# --- modes -------------------------------------------------------------------------------
+def cmd_modes(args: argparse.Namespace) -> int:
+    from crank_sim.modal import damped_modes
+    from crank_sim.model import assemble
+
+    params = parameters_from_args(args)
+    model = assemble(params)
+    modes = damped_modes(model)
+    if args.json:
+        print(json.dumps({
+            "dofs": list(model.dofs),
+            "parameters": params.as_dict(),
+            "M": model.M.tolist(), "K": model.K.tolist(), "C": model.C.tolist(),
+            "frequencies_hz": [m.frequency_hz for m in modes],
+            "damping_ratios": [m.damping_ratio for m in modes],
+            "dominant_dofs": [m.dominant(model.dofs) for m in modes],
+        }))
+        return 0
+    print(f"damper={model.damper} coupling={'on' if model.coupling else 'off'} "
+          f"boundary={model.boundary}  ({model.ndof} DOF)")
+    head = " ".join(f"{d:>7}" for d in model.dofs)
+    print(f"{'mode':>4} {'f_n [Hz]':>10} {'zeta':>7} {'dominant':>8} | energy share: {head}")
+    for i, m in enumerate(modes, 1):
+        shares = " ".join(f"{e:7.2f}" for e in m.energy_fraction)
+        print(f"{i:4d} {m.frequency_hz:10.2f} {m.damping_ratio:7.4f} {m.dominant(model.dofs):>8} |"
+              f" {' ' * 14}{shares}")
+    return 0
+
+
+# --- simulate ----------------------------------------------------------------------------
+def _progress_bar(enabled: bool):
+    if not enabled:
+        return None
+
+    def show(fraction: float) -> None:
+        done = int(40 * fraction)
+        sys.stderr.write(f"\r[{'#' * done}{'.' * (40 - done)}] {100 * fraction:5.1f} %")
+        if fraction >= 1.0:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+    return show
+
+
+def write_npz(path: Path, result) -> None:
+    np.savez(path, t=result.t, q=result.q, qd=result.qd, Q=result.Q, rpm=result.rpm,
+             load=result.load, dofs=np.array(result.dofs), M=result.M, C=result.C, K=result.K,
+             fs=result.fs, epoch_ns=result.epoch_ns)
+
+
+def write_csv(path: Path, result) -> None:
+    from crank_sim.model import dof_unit
+
+    names = ["t [s]", "rpm [rpm]", "load [1]"]
+    names += [f"{d} [{dof_unit(d)}]" for d in result.dofs]
+    names += [f"d{d}/dt [{dof_unit(d)}/s]" for d in result.dofs]
+    data = np.column_stack([result.t, result.rpm, result.load, result.q, result.qd])
+    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from crank_sim.cli import CliError
+    from crank_sim.simulation import simulate
+
+    extra = {}
+    if args.rpm is not None:
+        extra["speed_rpm"] = args.rpm
+    if args.load is not None:
+        extra["load"] = args.load
+    if args.fs is not None:
+        extra["fs"] = args.fs
+    sweep = None
+    if args.sweep:
+        sweep = parse_range(args.sweep, "--sweep")
+        for value in sweep:
+            Parameters().updated({"speed_rpm": value})  # range check, names the key
+    params = parameters_from_args(args, extra)
+    if not (args.duration > 0 and np.isfinite(args.duration) and args.duration <= 3600):
+        raise CliError(f"--duration {args.duration}: allowed (0, 3600] s")
+    out = Path(args.out)
+    suffix = out.suffix.lower()
+    if suffix not in (".npz", ".csv") and not _bag_writer_available():
+        raise CliError(f"--out '{out}': expected a .npz or .csv file")
+    if not out.parent.exists():
+        raise CliError(f"--out '{out}': directory '{out.parent}' does not exist")
+    result = simulate(params, args.duration, sweep=sweep,
+                      progress=_progress_bar(sys.stderr.isatty() and not args.json))
+    try:
+        if suffix == ".npz":
+            write_npz(out, result)
+        elif suffix == ".csv":
+            write_csv(out, result)
+        else:
+            from crank_sim.bag import write_result_bag
+
+            write_result_bag(result, out)
+    except OSError as exc:
+        raise CliError(f"--out '{out}': cannot write ({exc.strerror or exc})") from None
+    summary = {
+        "out": str(out), "duration_s": len(result.t) / result.fs, "samples": len(result.t),
+        "fs_hz": result.fs, "dofs": list(result.dofs), "wall_time_s": result.wall_time,
+        "real_time_factor": result.real_time_factor,
+        "rms": {d: float(np.sqrt(np.mean((result.q[:, i] - result.q[:, i].mean()) ** 2)))
+                for i, d in enumerate(result.dofs)},
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"wrote {out}: {summary['samples']} samples at {result.fs:g} Hz, "
+              f"real-time factor {result.real_time_factor:.0f}")
+    return 0
+
+
+def _bag_writer_available() -> bool:
+    try:
+        from crank_sim.bag import write_result_bag  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("modes", help="natural frequencies, damping ratios and mode shapes",
+                       description="Modal analysis of the assembled model.")
+    add_model_options(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_modes)
+
+    p = sub.add_parser("simulate", help="batch simulation faster than real time",
+                       description="Batch run; writes .npz, .csv, a bag directory or .mcap.")
+    p.add_argument("--duration", type=float, required=True, metavar="S", help="simulated s")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--rpm", type=float, metavar="R", help="constant speed, rpm")
+    g.add_argument("--sweep", metavar="R0:R1", help="linear speed sweep over the duration")
+    p.add_argument("--load", type=float, metavar="L", help="load 0 (motored) .. 1 (full)")
+    p.add_argument("--fs", type=float, metavar="HZ", help="sample rate, Hz")
+    add_model_options(p)
+    p.add_argument("--out", required=True, metavar="FILE",
+                   help="output: .npz, .csv, a bag directory, or .mcap")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
+    p.set_defaults(func=cmd_simulate)

@@ -1,0 +1,172 @@
+"""Exact-discretisation block integrator for ``M q'' + C q' + K q = Q(t)``.
+
+The homogeneous part is propagated exactly by ``Phi = expm(A h)``. Over each
+step the load is the Lagrange polynomial through load values on a grid of
+``substeps`` points per sample around the step (default: half-sample nodes
+-1, -1/2, ..., 2 samples, degree 6), integrated exactly against
+``expm(A (h - s)) B`` (Van Loan's augmented exponential). So the result
+follows the continuous system to the accuracy of that interpolation (no
+half-sample delay as with a zero-order hold) and is unconditionally stable:
+the eigenvalues of Phi are ``exp(lambda h)`` of the continuous system.
+
+The recursion runs in modal coordinates of A: per eigenvalue (conjugate pairs
+computed once) a short FIR over the load grid and one ``scipy.signal.lfilter``
+pass with pole ``exp(lambda h)``. Defective systems (a free-free rigid mode)
+fall back to the direct recursion ``x <- Phi x + g``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import linalg, signal
+
+#: (substeps, hold order) -> load grid nodes around step [k, k+1], in grid units.
+HOLDS = {
+    (1, 1): (0, 1),
+    (1, 3): (-1, 0, 1, 2),
+    (1, 5): (-2, -1, 0, 1, 2, 3),
+    (2, 6): (-2, -1, 0, 1, 2, 3, 4),
+}
+DEFAULT_HOLD = (2, 6)
+
+
+def _lagrange_coefficients(nodes: np.ndarray) -> np.ndarray:
+    """c[j, p]: Lagrange basis polynomial j on ``nodes`` as sum_p c[j, p] tau^p."""
+    coeffs = np.zeros((len(nodes), len(nodes)))
+    for j, xj in enumerate(nodes):
+        poly = np.poly1d([1.0])
+        for xm in nodes:
+            if xm != xj:
+                poly *= np.poly1d([1.0, -xm]) / (xj - xm)
+        coeffs[j] = poly.coeffs[::-1]
+    return coeffs
+
+
+def hold_integrals(a: np.ndarray, b: np.ndarray, h: float, order: int) -> list[np.ndarray]:
+    """F_p = int_0^h expm(A (h - s)) B (s/h)^p ds for p = 0..order (Van Loan)."""
+    n, m = b.shape
+    size = n + m * (order + 1)
+    z = np.zeros((size, size))
+    z[:n, :n] = a * h
+    z[:n, n:n + m] = b * h
+    for p in range(order):
+        r = n + m * p
+        z[r:r + m, r + m:r + 2 * m] = np.eye(m)
+    e = linalg.expm(z)
+    return [math.factorial(p) * e[:n, n + m * p:n + m * (p + 1)] for p in range(order + 1)]
+
+
+class BlockIntegrator:
+    """Advance the state ``x = (q, q')`` by blocks of samples with exact discretisation.
+
+    Args:
+        M, C, K: (n, n) system matrices (SI).
+        fs: sample rate in Hz (step h = 1/fs).
+        hold: (substeps, order) of the load interpolation, a key of :data:`HOLDS`.
+
+    The load is given on a grid of ``substeps`` points per sample. :meth:`step`
+    takes it from grid point ``k0 * substeps - lookback`` to
+    ``(k0 + N - 1) * substeps + lookahead`` (:meth:`load_rows` rows) and
+    advances from the state at sample k0 to samples k0+1 .. k0+N.
+    """
+
+    def __init__(self, M: np.ndarray, C: np.ndarray, K: np.ndarray, fs: float,
+                 hold: tuple[int, int] = DEFAULT_HOLD) -> None:
+        if hold not in HOLDS:
+            raise ValueError(f"hold must be one of {sorted(HOLDS)}")
+        n = M.shape[0]
+        self.ndof, self.fs, self.h = n, float(fs), 1.0 / fs
+        self.substeps = hold[0]
+        nodes = HOLDS[hold]
+        self.lookback, self.lookahead = -nodes[0], nodes[-1]
+        minv = linalg.inv(M)
+        a = np.block([[np.zeros((n, n)), np.eye(n)], [-minv @ K, -minv @ C]])
+        b = np.vstack([np.zeros((n, n)), minv])
+        self.A, self.B = a, b
+        self.Phi = linalg.expm(a * self.h)
+        f = hold_integrals(a, b, self.h, len(nodes) - 1)
+        lag = _lagrange_coefficients(np.asarray(nodes, float) / self.substeps)
+        self.Gamma = [sum(lag[j, p] * f[p] for p in range(len(nodes))) for j in range(len(nodes))]
+        self.x = np.zeros(2 * n)
+        self._modal = self._setup_modal(a, b)
+
+    def load_rows(self, nsteps: int) -> int:
+        """Rows of the load grid :meth:`step` needs for ``nsteps`` samples."""
+        return (nsteps - 1) * self.substeps + self.lookback + self.lookahead + 1
+
+    def _setup_modal(self, a: np.ndarray, b: np.ndarray) -> bool:
+        """Prepare the modal recursion; False when A is not safely diagonalisable.
+
+        In modal coordinates ``V^-1 Gamma_j = diag(g_j) V^-1 B`` (the hold
+        integrals are scalar functions of each eigenvalue), so each mode is an
+        FIR ``g_j`` over the load grid followed by the pole ``exp(lambda h)``.
+        """
+        lam, vec = linalg.eig(a)
+        if np.linalg.cond(vec) > 1e8:  # defective (e.g. free-free rigid mode)
+            return False
+        vinv = linalg.inv(vec)
+        tol = 1e-9 * max(1.0, np.abs(lam).max())
+        upper, real = lam.imag > tol, np.abs(lam.imag) <= tol
+        sel = upper | real
+        vinv_b = (vinv @ b)[sel]
+        gains = np.stack([(vinv @ g)[sel] for g in self.Gamma])  # (nodes, modes, n)
+        pivot = np.abs(vinv_b).argmax(axis=1)
+        rows = np.arange(vinv_b.shape[0])
+        g = gains[:, rows, pivot] / vinv_b[rows, pivot]  # (nodes, modes)
+        if not np.allclose(gains, g[:, :, None] * vinv_b[None], rtol=1e-8,
+                           atol=1e-14 * np.abs(gains).max()):
+            return False
+        weight = np.where(upper, 2.0, 1.0)[sel]
+        self._pole = np.exp(lam[sel] * self.h)
+        self._fir = g  # (nodes, modes)
+        self._Vinv = vinv[sel]
+        self._vinv_b_T = np.hstack([vinv_b.real.T, vinv_b.imag.T])  # (n, 2 modes)
+        vw = vec[:, sel] * weight
+        self._out = np.vstack([vw.real.T, -vw.imag.T])  # (2 modes, 2n): Re(z V^T)
+        return True
+
+    def set_state(self, q: np.ndarray, qd: np.ndarray) -> None:
+        self.x = np.concatenate([np.asarray(q, float), np.asarray(qd, float)])
+
+    def step(self, loads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Advance N samples; return (q, qd), each (N, n), at samples k0+1 .. k0+N.
+
+        ``loads`` is (:meth:`load_rows` (N), n), the generalised load on the grid.
+        """
+        loads = np.asarray(loads, dtype=float)
+        extra = self.lookback + self.lookahead + 1 - self.substeps
+        nsteps, rem = divmod(loads.shape[0] - extra, self.substeps)
+        if nsteps < 1 or rem or loads.shape[1] != self.ndof:
+            raise ValueError(f"loads must be (load_rows(N), {self.ndof}) with N >= 1")
+        x = self._step_modal(loads, nsteps) if self._modal else self._step_direct(loads, nsteps)
+        self.x = x[-1].copy()
+        return x[:, :self.ndof], x[:, self.ndof:]
+
+    def _taps(self, rows: np.ndarray, nsteps: int):
+        """Yield (node j, rows at node j of every step) on the load grid."""
+        s = self.substeps
+        for j in range(self.lookback + self.lookahead + 1):
+            yield j, rows[j:j + (nsteps - 1) * s + 1:s]
+
+    def _step_modal(self, loads: np.ndarray, nsteps: int) -> np.ndarray:
+        nm = self._pole.size
+        u = loads @ self._vinv_b_T
+        u = u[:, :nm] + 1j * u[:, nm:]  # modal loads on the grid
+        w = sum(self._fir[j] * uj for j, uj in self._taps(u, nsteps))
+        z0 = self._Vinv @ self.x
+        z = np.empty((nsteps, nm), dtype=complex)
+        for i in range(nm):  # z[k+1] = pole z[k] + w[k]
+            z[:, i], _ = signal.lfilter([1.0], [1.0, -self._pole[i]], w[:, i],
+                                        zi=[self._pole[i] * z0[i]])
+        return np.hstack([z.real, z.imag]) @ self._out
+
+    def _step_direct(self, loads: np.ndarray, nsteps: int) -> np.ndarray:
+        g = sum(rows @ self.Gamma[j].T for j, rows in self._taps(loads, nsteps))
+        out = np.empty((nsteps, 2 * self.ndof))
+        x = self.x
+        for k in range(nsteps):
+            x = self.Phi @ x + g[k]
+            out[k] = x
+        return out

@@ -1,0 +1,297 @@
+"""Block-wise simulation: model + engine excitation + exact integrator + speed/load ramps.
+
+:class:`Simulator` is the stateful core the simulator node drives every block
+(and the batch runner drives with long blocks). Sample ``n`` sits at time
+``n / fs`` after the stream epoch, so blocks join without gaps or overlaps.
+
+The generalised load (MODEL.md, linearised) at each sample is::
+
+    Q[u_n,i]  = F_r,i + m_w R Omega^2          (pin radial force + centrifugal)
+    Q[u_t,i]  = F_t,i                          (pin tangential force)
+    Q[phi_L] += R (F_t,1 + F_t,2)              (gas + inertia torque at the cranks)
+    Q        -= Omega' M r                     (nominal angular acceleration on a ramp)
+
+With the ``free`` boundary the integrator runs in the M-orthogonal complement
+of the rigid rotation, which removes the mean torque and the rigid-body drift.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from crank_sim.excitation import EngineExcitation
+from crank_sim.integrator import DEFAULT_HOLD, BlockIntegrator
+from crank_sim.model import CrankModel, assemble
+from crank_sim.parameters import Parameters
+from crank_sim.streams import sample_times
+
+RPM = 2.0 * np.pi / 60.0  # rad/s per rpm
+CYCLE = 4.0 * np.pi  # one four-stroke cycle, rad
+
+
+@dataclass
+class Block:
+    """Samples ``first_index .. first_index + N - 1`` of a run (SI units)."""
+
+    first_index: int
+    fs: float
+    q: np.ndarray  # (N, ndof) displacements, m and rad
+    qd: np.ndarray  # (N, ndof) velocities, m/s and rad/s
+    Q: np.ndarray  # (N, ndof) generalised load, N and N m
+    rpm: np.ndarray  # (N,) actual speed after ramping
+    load: np.ndarray  # (N,) actual load after ramping
+    theta: np.ndarray  # (N,) nominal crank angle in [0, 4 pi), rad
+
+    @property
+    def t(self) -> np.ndarray:
+        """Sample times in s since the stream epoch."""
+        return sample_times(self.first_index, len(self.rpm), self.fs)
+
+
+def _ramp(x0: float, target: float, rate: float, tau: np.ndarray):
+    """Rate-limited ramp from x0 toward target: value, derivative and integral at tau >= 0."""
+    delta = target - x0
+    t_end = abs(delta) / rate if rate > 0 else 0.0
+    slope = np.sign(delta) * rate
+    tc = np.minimum(tau, t_end)
+    value = x0 + slope * tc
+    deriv = np.where(tau < t_end, slope, 0.0)
+    integral = x0 * tau + slope * (0.5 * tc**2 + tc * (tau - tc))
+    return value, deriv, integral
+
+
+@dataclass
+class _Kinematics:
+    theta: np.ndarray
+    omega: np.ndarray
+    omega_dot: np.ndarray
+    load: np.ndarray
+
+    def slice(self, start: int, stop: int) -> _Kinematics:
+        return _Kinematics(*(a[start:stop] for a in (self.theta, self.omega, self.omega_dot,
+                                                     self.load)))
+
+    @staticmethod
+    def concat(a: _Kinematics, b: _Kinematics) -> _Kinematics:
+        return _Kinematics(*(np.concatenate([x, y]) for x, y in zip(
+            (a.theta, a.omega, a.omega_dot, a.load), (b.theta, b.omega, b.omega_dot, b.load),
+            strict=True)))
+
+
+@dataclass
+class Simulator:
+    """Stateful simulation in blocks of samples.
+
+    Args:
+        params: validated parameters (model, engine, run groups).
+        cylinder_scale: heat-release factor per cylinder (0 = misfire).
+        start_index: sample index of the initial state (t = start_index / fs).
+        hold: (substeps, order) of the integrator's load interpolation.
+    """
+
+    params: Parameters
+    cylinder_scale: tuple[float, float] = (1.0, 1.0)
+    start_index: int = 0
+    hold: tuple[int, int] = DEFAULT_HOLD
+    model: CrankModel = field(init=False)
+
+    def __post_init__(self) -> None:
+        p = self.params
+        self.fs = float(p["fs"])
+        self.index = self.start_index  # sample index of the current state
+        self.speed_command = float(p["speed_rpm"])
+        self.load_command = float(p["load"])
+        omega, load = self.speed_command * RPM, self.load_command
+        self.excitation = EngineExcitation(p, self.cylinder_scale)
+        self._build(p)
+        lb = self.integrator.lookback
+        tau = np.arange(-lb, 1) / self._grid_rate
+        self._past = _Kinematics(omega * tau % CYCLE, np.full(lb + 1, omega),
+                                 np.zeros(lb + 1), np.full(lb + 1, load))
+        self._set_static_state(omega, load)
+
+    # --- configuration -------------------------------------------------------------
+    def _build(self, p: Parameters) -> None:
+        self.model = assemble(p)
+        m = self.model
+        if m.boundary == "free":
+            self._P = m.rigid_projector()
+            mats = [self._P.T @ x @ self._P for x in (m.M, m.C, m.K)]
+        else:
+            self._P = None
+            mats = [m.M, m.C, m.K]
+        self.integrator = BlockIntegrator(*mats, self.fs, self.hold)
+        self._grid_rate = self.fs * self.integrator.substeps  # load grid points per s
+        self._mr = m.M @ m.rigid
+        i = m.index
+        self._idx = (i("u_n1"), i("u_n2"), i("u_t1"), i("u_t2"), i("phi_L"))
+
+    def reconfigure(self, params: Parameters, cylinder_scale: tuple[float, float] | None = None
+                    ) -> None:
+        """Switch to new model/engine parameters and continue from the same state.
+
+        Coordinates present in both models keep their values; a new damper ring
+        starts moving with the hub (``phi_P``). Sample time is unchanged.
+        """
+        if float(params["fs"]) != self.fs:
+            raise ValueError("fs cannot change during a run")
+        old_dofs, q, qd = self.model.dofs, *self.state()
+        self.params = params
+        if cylinder_scale is not None:
+            self.cylinder_scale = cylinder_scale
+        self.excitation = EngineExcitation(params, self.cylinder_scale)
+        self._build(params)
+        new = self.model.dofs
+        src = [old_dofs.index(d) if d in old_dofs else old_dofs.index("phi_P") for d in new]
+        self._set_state(q[src], qd[src])
+
+    def set_commands(self, speed_rpm: float | None = None, load: float | None = None) -> None:
+        """New targets; the actual values ramp toward them at the rate limits."""
+        if speed_rpm is not None:
+            self.speed_command = float(speed_rpm)
+        if load is not None:
+            self.load_command = float(load)
+
+    # --- state -----------------------------------------------------------------------
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, qd) at the current sample, full coordinates."""
+        n = self.integrator.ndof
+        y, yd = self.integrator.x[:n], self.integrator.x[n:]
+        if self._P is not None:
+            return self._P @ y, self._P @ yd
+        return y.copy(), yd.copy()
+
+    def _set_state(self, q: np.ndarray, qd: np.ndarray) -> None:
+        if self._P is not None:  # least squares onto the complement (M-orthogonal basis)
+            q, qd = (np.linalg.lstsq(self._P, v, rcond=None)[0] for v in (q, qd))
+        self.integrator.set_state(q, qd)
+
+    def _set_static_state(self, omega: float, load: float) -> None:
+        """Start at the static deflection under the cycle-mean load (no start-up jolt)."""
+        theta = np.linspace(0.0, CYCLE, 721)[:-1]
+        kin = _Kinematics(theta, np.full_like(theta, omega), np.zeros_like(theta),
+                          np.full_like(theta, load))
+        q_mean = self.loads(kin).mean(axis=0)
+        k = self.model.K
+        q0 = np.linalg.lstsq(k, q_mean, rcond=None)[0]
+        self._set_state(q0, np.zeros_like(q0))
+
+    @property
+    def speed_rpm(self) -> float:
+        return float(self._past.omega[-1] / RPM)
+
+    @property
+    def load(self) -> float:
+        return float(self._past.load[-1])
+
+    @property
+    def time(self) -> float:
+        """Time of the current state, s since the stream epoch."""
+        return self.index / self.fs
+
+    # --- physics -------------------------------------------------------------------------
+    def loads(self, kin: _Kinematics) -> np.ndarray:
+        """Generalised load Q (N, ndof) for given crank kinematics (N and N m)."""
+        p = self.params
+        pins = self.excitation.pin_forces(kin.theta, kin.omega, kin.omega_dot, kin.load)
+        n1, n2, t1, t2, phil = self._idx
+        Q = -np.outer(kin.omega_dot, self._mr)
+        centrifugal = p["m_w"] * p["R"] * kin.omega**2
+        Q[:, n1] += pins.radial[:, 0] + centrifugal
+        Q[:, n2] += pins.radial[:, 1] + centrifugal
+        Q[:, t1] += pins.tangential[:, 0]
+        Q[:, t2] += pins.tangential[:, 1]
+        Q[:, phil] += p["R"] * (pins.tangential[:, 0] + pins.tangential[:, 1])
+        if self._P is not None:  # the rigid part only drives the speed-controlled rotation
+            r = self.model.rigid
+            Q -= np.outer(Q @ r, self._mr) / (r @ self._mr)
+        return Q
+
+    def _future(self, count: int) -> _Kinematics:
+        """Kinematics at the next ``count`` load-grid points, ramping toward the commands."""
+        p, last = self.params, self._past
+        tau = np.arange(1, count + 1) / self._grid_rate
+        omega, omega_dot, angle = _ramp(last.omega[-1], self.speed_command * RPM,
+                                        p["max_speed_rate"] * RPM, tau)
+        load, _, _ = _ramp(last.load[-1], self.load_command, p["max_load_rate"], tau)
+        theta = (last.theta[-1] + angle) % CYCLE
+        return _Kinematics(theta, omega, omega_dot, load)
+
+    def advance(self, nsamples: int) -> Block:
+        """Simulate the next ``nsamples`` samples and return them as a Block."""
+        integ, s = self.integrator, self.integrator.substeps
+        future = self._future(integ.load_rows(nsamples) - integ.lookback - 1)
+        kin = _Kinematics.concat(self._past, future)
+        Q = self.loads(kin)
+        q, qd = integ.step(Q @ self._P if self._P is not None else Q)
+        if self._P is not None:
+            q, qd = q @ self._P.T, qd @ self._P.T
+        own = slice(integ.lookback + s, integ.lookback + s * nsamples + 1, s)  # the samples
+        first = self.index + 1
+        self.index += nsamples
+        self._past = kin.slice(s * nsamples, s * nsamples + integ.lookback + 1)
+        return Block(first, self.fs, q, qd, Q[own], kin.omega[own] / RPM, kin.load[own],
+                     kin.theta[own])
+
+
+@dataclass
+class SimulationResult:
+    """A batch run: arrays over N samples plus the model matrices (SI units)."""
+
+    t: np.ndarray  # (N,) s since the stream epoch
+    epoch_ns: int
+    fs: float
+    dofs: tuple[str, ...]
+    q: np.ndarray
+    qd: np.ndarray
+    Q: np.ndarray
+    rpm: np.ndarray
+    load: np.ndarray
+    M: np.ndarray
+    C: np.ndarray
+    K: np.ndarray
+    wall_time: float
+
+    @property
+    def real_time_factor(self) -> float:
+        duration = len(self.t) / self.fs
+        return duration / self.wall_time if self.wall_time > 0 else float("inf")
+
+
+def simulate(
+    params: Parameters, duration: float, *, sweep: tuple[float, float] | None = None,
+    block_samples: int = 8192, progress=None, cylinder_scale: tuple[float, float] = (1.0, 1.0),
+) -> SimulationResult:
+    """Run faster than real time for ``duration`` s.
+
+    Constant speed at ``params['speed_rpm']`` and load ``params['load']``, or,
+    with ``sweep=(rpm0, rpm1)``, a linear speed sweep over the whole duration
+    (the ramp rate limit is set to the sweep rate). ``progress(fraction)`` is
+    called after each block.
+    """
+    if not duration > 0:
+        raise ValueError("duration must be > 0")
+    if sweep is not None:
+        rate = max(abs(sweep[1] - sweep[0]) / duration, 1e-3)
+        params = params.updated({"speed_rpm": sweep[0], "max_speed_rate": rate})
+    sim = Simulator(params, cylinder_scale)
+    if sweep is not None:
+        sim.set_commands(speed_rpm=sweep[1])
+    total = int(round(duration * params["fs"]))
+    blocks, done = [], 0
+    start = time.perf_counter()
+    while done < total:
+        n = min(block_samples, total - done)
+        blocks.append(sim.advance(n))
+        done += n
+        if progress is not None:
+            progress(done / total)
+    wall = time.perf_counter() - start
+    m = sim.model
+    cat = lambda name: np.concatenate([getattr(b, name) for b in blocks])  # noqa: E731
+    return SimulationResult(
+        t=cat("t"), epoch_ns=0, fs=sim.fs, dofs=m.dofs, q=cat("q"), qd=cat("qd"), Q=cat("Q"),
+        rpm=cat("rpm"), load=cat("load"), M=m.M, C=m.C, K=m.K, wall_time=wall)

@@ -1,0 +1,143 @@
+"""The crank_sim CLI: modes, simulate, config handling and every error path (exit 2)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from crank_sim.cli import main
+from crank_sim.parameters import PARAMETERS, SPECS, build_parameters, load_yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config" / "twinair.yaml"
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "crank_sim", *args], capture_output=True,
+                          text=True, cwd=ROOT, timeout=120)
+
+
+def test_config_file_equals_built_in_defaults():
+    values = load_yaml(CONFIG)
+    assert set(values) == {p.name for p in PARAMETERS}
+    for key, value in values.items():
+        assert SPECS[key].check(value) == SPECS[key].default, key
+    # and the ROS node-name key matches a node in any namespace
+    assert "/**/crank_sim" in yaml.safe_load(CONFIG.read_text())
+
+
+def test_modes_json_has_documented_keys_and_matrices(capsys):
+    assert main(["modes", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["dofs"] == ["u_n1", "u_n2", "phi_L", "u_t1", "u_t2", "phi_P", "phi_TVD"]
+    for key in ("M", "K", "C"):
+        assert np.array(out[key]).shape == (7, 7)
+    assert out["parameters"]["k_thth"] == SPECS["k_thth"].default
+    f = out["frequencies_hz"]
+    assert f == sorted(f) and len(f) == len(out["damping_ratios"]) == 7
+    torsional = [x for x, d in zip(f, out["dominant_dofs"], strict=True) if d.startswith("phi")]
+    assert any(400 <= x <= 700 for x in torsional)  # MODEL.md: first torsional 400-700 Hz
+
+
+def test_modes_options_change_the_model(capsys):
+    main(["modes", "--json", "--damper", "none", "--no-coupling", "--set", "k_thth=2e5"])
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["dofs"]) == 6
+    assert out["parameters"]["coupling"] is False
+    assert out["M"][2][3] == 0.0
+    main(["modes"])
+    assert "phi_TVD" in capsys.readouterr().out
+
+
+def test_simulate_npz_satisfies_the_equation_of_motion(tmp_path):
+    out = tmp_path / "run.npz"
+    assert main(["simulate", "--duration", "0.2", "--rpm", "2500", "--load", "0.8",
+                 "--out", str(out)]) == 0
+    d = np.load(out)
+    n = len(d["t"])
+    assert n == 4000 and d["q"].shape == d["qd"].shape == d["Q"].shape == (n, 7)
+    assert list(d["dofs"])[-1] == "phi_TVD"
+    np.testing.assert_allclose(np.diff(d["t"]), 1 / 20000, rtol=1e-9)
+    # M q'' + C q' + K q = Q in integral form over two steps (Simpson):
+    # M (qd[k+2] - qd[k]) = int (Q - C qd - K q) dt, with the stored Q.
+    dt = d["t"][1] - d["t"][0]
+    f = d["Q"] - d["qd"] @ d["C"].T - d["q"] @ d["K"].T
+    rhs = dt / 3 * (f[:-2] + 4 * f[1:-1] + f[2:])
+    lhs = (d["qd"][2:] - d["qd"][:-2]) @ d["M"].T
+    err = np.abs(lhs - rhs).max(axis=0) / np.abs(rhs).max(axis=0)
+    assert err.max() < 1e-2  # Simpson's error at the 2.7 kHz bending mode
+    # and a wrong Q (e.g. without the centrifugal term) would not satisfy it
+    bad = f - d["Q"] + d["Q"] * 0.9
+    rhs_bad = dt / 3 * (bad[:-2] + 4 * bad[1:-1] + bad[2:])
+    assert (np.abs(lhs - rhs_bad).max(axis=0) / np.abs(rhs_bad).max(axis=0)).max() > 1e-2
+    assert np.all(d["rpm"] == 2500.0) and np.all(d["load"] == 0.8)
+
+
+def test_simulate_csv_and_sweep_and_json(tmp_path, capsys):
+    out = tmp_path / "run.csv"
+    assert main(["simulate", "--duration", "0.1", "--sweep", "1000:1600", "--out", str(out),
+                 "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["real_time_factor"] > 0 and summary["samples"] == 2000
+    header = out.read_text().splitlines()[0].split(",")
+    assert header[:3] == ["t [s]", "rpm [rpm]", "load [1]"] and "phi_L [rad]" in header
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert data[0, 1] == pytest.approx(1000.3, abs=0.5) and data[-1, 1] == pytest.approx(1600)
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["modes", "--set", "k_thth=nan"], "k_thth"),
+    (["modes", "--set", "k_thth=-5"], "allowed [1, 1e+10] N m/rad"),
+    (["modes", "--set", "zzz=1"], "unknown parameter 'zzz'"),
+    (["modes", "--set", "novalue"], "expected KEY=VALUE"),
+    (["modes", "--set", "damper=foo"], "one of none, rubber"),
+    (["modes", "--set", "k_nn12=1e9"], "k_nn11, k_nn12, k_nn22"),
+    (["modes", "--config", "/nonexistent.yaml"], "cannot read"),
+    (["modes", "--damper", "bogus"], "invalid choice"),
+    (["simulate", "--duration", "0", "--out", "x.npz"], "--duration"),
+    (["simulate", "--duration", "1", "--rpm", "90000", "--out", "x.npz"], "speed_rpm"),
+    (["simulate", "--duration", "1", "--sweep", "1000-2000", "--out", "x.npz"], "A:B"),
+    (["simulate", "--duration", "1", "--sweep", "1000:99999", "--out", "x.npz"], "speed_rpm"),
+    (["simulate", "--duration", "1", "--load", "1.5", "--out", "x.npz"], "load"),
+    (["simulate", "--duration", "0.01", "--out", "/nonexistent/dir/x.npz"], "does not exist"),
+    (["simulate", "--out", "x.npz"], "--duration"),
+])
+def test_cli_errors_are_one_line_with_exit_2(args, expected):
+    res = run_cli(*args)
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    assert lines[0].startswith("crank_sim: error:") and expected in lines[0]
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("crank_sim: [unclosed", "not valid YAML"),
+    ("- just\n- a list\n", "expected a mapping"),
+    ("other_node:\n  ros__parameters: {}\n", "no 'crank_sim:'"),
+    ("/**:\n  ros__parameters:\n    k_d: banana\n", "k_d"),
+    ("/**:\n  ros__parameters:\n    typo_key: 1.0\n", "unknown parameter 'typo_key'"),
+])
+def test_broken_config_files_name_the_problem(tmp_path, text, expected):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(text)
+    res = run_cli("modes", "--config", str(cfg))
+    assert res.returncode == 2
+    assert expected in res.stderr and str(cfg) in res.stderr
+
+
+def test_config_then_set_precedence(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("/crank/crank_sim:\n  ros__parameters:\n    k_d: 7000.0\n    c_d: 2.0\n"
+                   "    use_sim_time: false\n")
+    p = build_parameters(cfg, {"c_d": "3.5"})
+    assert p["k_d"] == 7000.0 and p["c_d"] == 3.5 and p["k_thth"] == SPECS["k_thth"].default
+
+
+def test_every_command_has_help():
+    for cmd in ("modes", "simulate"):
+        res = run_cli(cmd, "--help")
+        assert res.returncode == 0 and "usage:" in res.stdout

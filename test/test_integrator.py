@@ -1,0 +1,115 @@
+"""The block integrator against a tight-tolerance solver, energy balance and itself in blocks."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from crank_sim.integrator import BlockIntegrator
+from crank_sim.model import assemble
+from crank_sim.parameters import Parameters
+from crank_sim.simulation import RPM, Simulator, _Kinematics, simulate
+
+P = Parameters()
+
+
+def _energy(m, x):
+    n = m.ndof
+    q, qd = x[..., :n], x[..., n:]
+    return 0.5 * np.einsum("...i,ij,...j", qd, m.M, qd) + 0.5 * np.einsum("...i,ij,...j", q,
+                                                                              m.K, q)
+
+
+def test_undamped_free_vibration_conserves_energy_over_1e5_steps():
+    p = P.updated({"zeta_s": 0.0, "c_TVD": 0.0, "c_d": 0.0})
+    m = assemble(p)
+    assert np.abs(m.C).max() == 0.0
+    integ = BlockIntegrator(m.M, m.C, m.K, fs=p["fs"])
+    q0 = np.linalg.solve(m.K, np.ones(m.ndof) * 100.0)
+    integ.set_state(q0, np.zeros(m.ndof))
+    e0 = _energy(m, integ.x)
+    worst = 0.0
+    for _ in range(50):  # 50 blocks x 2000 = 1e5 steps
+        q, qd = integ.step(np.zeros((integ.load_rows(2000), m.ndof)))
+        e = _energy(m, np.hstack([q, qd]))
+        worst = max(worst, np.abs(e / e0 - 1).max())
+    assert worst <= 1e-9
+
+
+def test_block_splitting_does_not_change_the_result():
+    m = assemble(P)
+    rng = np.random.default_rng(0)
+    one, split = (BlockIntegrator(m.M, m.C, m.K, 20000.0) for _ in range(2))
+    s = one.substeps
+    loads = rng.normal(size=(one.load_rows(1000), m.ndof)) * 100
+    q1, _ = one.step(loads)
+    parts = []
+    for a, b in [(0, 1), (1, 200), (200, 201), (201, 1000)]:
+        parts.append(split.step(loads[a * s:a * s + one.load_rows(b - a)])[0])
+    np.testing.assert_allclose(np.vstack(parts), q1, rtol=1e-10, atol=1e-12 * np.abs(q1).max())
+
+
+def test_free_free_direct_path_matches_modal_path_on_same_matrices():
+    m = assemble(P)
+    modal = BlockIntegrator(m.M, m.C, m.K, 20000.0)
+    direct = BlockIntegrator(m.M, m.C, m.K, 20000.0)
+    direct._modal = False
+    loads = np.random.default_rng(2).normal(size=(modal.load_rows(500), m.ndof))
+    np.testing.assert_allclose(modal.step(loads)[0], direct.step(loads)[0], rtol=1e-9,
+                               atol=1e-13)
+
+
+@pytest.mark.parametrize("rpm, load, damper", [(3000.0, 1.0, "rubber"), (1900.0, 0.5, "none"),
+                                               (5500.0, 1.0, "wideband")])
+def test_engine_run_matches_dop853_on_the_continuous_forcing(rpm, load, damper):
+    """Same model, same continuous Q(t), same initial state: relative RMS error <= 1e-6."""
+    p = P.updated({"speed_rpm": rpm, "load": load, "damper": damper})
+    sim = Simulator(p)
+    q0, qd0 = sim.state()
+    n = 3000  # 0.15 s at 20 kHz, several hundred periods of the torsional mode
+    blocks = [sim.advance(200) for _ in range(n // 200)]
+    q = np.vstack([b.q for b in blocks])
+    t = np.concatenate([b.t for b in blocks])
+    omega = rpm * RPM
+    m = sim.model
+    a, b = sim.integrator.A, sim.integrator.B
+
+    def rhs(tt, x):
+        kin = _Kinematics(np.array([omega * tt % (4 * np.pi)]), np.array([omega]),
+                          np.zeros(1), np.array([load]))
+        return a @ x + b @ sim.loads(kin)[0]
+
+    sol = solve_ivp(rhs, (0.0, t[-1]), np.concatenate([q0, qd0]), method="DOP853",
+                    rtol=1e-11, atol=1e-14 * max(1.0, np.abs(q0).max()), t_eval=t)
+    ref = sol.y[:m.ndof].T
+    for i, dof in enumerate(m.dofs):
+        dev = ref[:, i] - ref[:, i].mean()
+        err = np.sqrt(np.mean((q[:, i] - ref[:, i]) ** 2)) / np.sqrt(np.mean(dev**2))
+        assert err <= 1e-6, f"{dof}: relative RMS error {err:.2e}"
+
+
+def test_zero_order_hold_would_fail_the_same_comparison():
+    """The comparison can fail: a ZOH-like first-order hold is orders of magnitude worse."""
+    p = P.updated({"speed_rpm": 3000.0, "load": 1.0})
+    exact, crude = Simulator(p), Simulator(p, hold=(1, 1))
+    qa = np.vstack([exact.advance(200).q for _ in range(10)])
+    qb = np.vstack([crude.advance(200).q for _ in range(10)])
+    i = exact.model.index("phi_P")
+    rel = np.sqrt(np.mean((qa[:, i] - qb[:, i]) ** 2)) / qa[:, i].std()
+    assert rel > 1e-5
+
+
+def test_without_coupling_transverse_response_ignores_the_damper():
+    base = P.updated({"speed_rpm": 3000.0, "load": 1.0, "coupling": False})
+    runs = {d: simulate(base.updated({"damper": d}), 0.3) for d in ("none", "rubber")}
+    trans = ["u_n1", "u_n2", "u_t1", "u_t2"]
+
+    def cols(r):
+        return r.q[:, [r.dofs.index(d) for d in trans]]
+
+    a, b = cols(runs["none"]), cols(runs["rubber"])
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(a).max())
+    # ...whereas with the coupling on, the damper does change the bending response.
+    coupled = {d: simulate(base.updated({"damper": d, "coupling": True}), 0.3)
+               for d in ("none", "rubber")}
+    ca, cb = cols(coupled["none"]), cols(coupled["rubber"])
+    assert np.sqrt(np.mean((ca - cb) ** 2)) > 1e-3 * np.sqrt(np.mean(ca**2))

@@ -1,0 +1,156 @@
+"""Model assembly and modal analysis against hand-built references and closed forms."""
+
+import numpy as np
+import pytest
+from scipy import linalg
+
+from crank_sim.modal import damped_modes, frequency_response, natural_frequencies
+from crank_sim.model import RING_DOFS, assemble, shaft_stiffness_matrix
+from crank_sim.parameters import ParameterError, Parameters
+
+P = Parameters()
+
+
+@pytest.mark.parametrize("damper", list(RING_DOFS))
+@pytest.mark.parametrize("coupling", [True, False])
+@pytest.mark.parametrize("boundary", ["driveline", "free"])
+def test_matrices_symmetric_and_definite(damper, coupling, boundary):
+    m = assemble(P, damper=damper, coupling=coupling, boundary=boundary)
+    assert m.ndof == 6 + len(RING_DOFS[damper])
+    for mat in (m.M, m.C, m.K):
+        np.testing.assert_allclose(mat, mat.T, atol=1e-12 * np.abs(mat).max())
+    assert np.linalg.eigvalsh(m.M).min() > 0
+    scale = np.abs(m.K).max()
+    assert np.linalg.eigvalsh(m.K).min() > -1e-9 * scale
+    assert np.linalg.eigvalsh(m.C).min() > -1e-9 * np.abs(m.C).max()
+    if boundary == "driveline" and damper != "viscous":
+        assert np.linalg.eigvalsh(m.K).min() > 0  # grounded: no rigid-body mode
+    if boundary == "free":
+        np.testing.assert_allclose(m.K @ m.rigid, 0.0, atol=1e-9 * scale)
+
+
+def test_stiffness_is_paper_matrix_in_shaft_coordinates():
+    """K restricted to the shaft equals T' K_s T written out by hand (paper eq. 2)."""
+    m = assemble(P, damper="none", boundary="free")
+    ks = shaft_stiffness_matrix(P)
+    # q = (u_n1, u_n2, phi_L, u_t1, u_t2, phi_P); twist = phi_L - phi_P
+    q = np.random.default_rng(1).normal(size=6)
+    s = np.array([q[0], q[1], q[3], q[4], q[2] - q[5]])
+    assert q @ m.K @ q == pytest.approx(s @ ks @ s, rel=1e-12)
+    assert m.M[2, 3] == m.M[2, 4] == pytest.approx(P["m_w"] * P["R"])
+    assert m.M[2, 2] == pytest.approx(P["I_kL"] + 2 * P["m_w"] * P["R"] ** 2)
+
+
+def test_torsional_eigenvalues_equal_hand_built_three_inertia_chain():
+    """Uncoupled, the torsional part is the textbook chain dyno-k_d-J_L-k-J_P-k_TVD-J_TVD."""
+    p = P.updated({"zeta_s": 0.0, "c_TVD": 0.0, "c_d": 0.0})
+    m = assemble(p, coupling=False, damper="rubber")
+    jl = p["I_kL"] + 2 * p["m_w"] * p["R"] ** 2
+    jp, jt = p["I_kP"], p["I_TVD"]
+    k, kt, kd = p["k_thth"], p["k_TVD"], p["k_d"]
+    Mh = np.diag([jl, jp, jt])
+    Kh = np.array([[kd + k, -k, 0], [-k, k + kt, -kt], [0, -kt, kt]])
+    ref = np.sqrt(linalg.eigh(Kh, Mh, eigvals_only=True)) / (2 * np.pi)
+    # radial bending pair, closed form for the 2x2 block
+    a, b, c = p["k_nn11"], p["k_nn12"], p["k_nn22"]
+    radial = np.sqrt(np.array([(a + c - np.hypot(a - c, 2 * b)) / 2,
+                               (a + c + np.hypot(a - c, 2 * b)) / 2]) / p["m_w"]) / (2 * np.pi)
+    got = natural_frequencies(m)
+    for f in np.concatenate([ref, radial]):
+        assert np.min(np.abs(got - f)) < 1e-9 * f
+
+
+def test_damped_modes_match_hand_built_single_dof():
+    """A 1-DOF view: driveline mode alone when everything else is made very stiff."""
+    p = P.updated({"zeta_s": 0.0, "c_TVD": 0.0})
+    m = assemble(p, coupling=False, damper="none")
+    modes = damped_modes(m)
+    jl = p["I_kL"] + 2 * p["m_w"] * p["R"] ** 2 + p["I_kP"]
+    wn_approx = np.sqrt(p["k_d"] / jl)
+    first = modes[0]
+    assert first.dominant(m.dofs) in ("phi_L", "phi_P")
+    assert first.frequency_hz == pytest.approx(wn_approx / (2 * np.pi), rel=0.01)
+    zeta_ref = p["c_d"] / (2 * np.sqrt(p["k_d"] * jl))
+    assert first.damping_ratio == pytest.approx(zeta_ref, rel=0.02)
+
+
+def test_modal_damping_gives_requested_ratio_in_every_shaft_mode():
+    p = P.updated({"zeta_s": 0.05, "c_d": 0.0, "k_d": 0.0})
+    m = assemble(p, damper="none", boundary="free")
+    ratios = [mode.damping_ratio for mode in damped_modes(m)]
+    np.testing.assert_allclose(ratios, 0.05, rtol=1e-6)
+
+
+def test_static_deflection_equals_k_inverse_f():
+    from crank_sim.integrator import BlockIntegrator
+
+    m = assemble(P)
+    F = np.zeros(m.ndof)
+    F[m.index("phi_L")] = 120.0  # N m
+    F[m.index("u_n1")] = 3000.0  # N
+    integ = BlockIntegrator(m.M, m.C, m.K, fs=5000.0)
+    for _ in range(20):  # 4 s: every mode has decayed by > e^-30
+        q, _ = integ.step(np.tile(F, (integ.load_rows(1000), 1)))
+    np.testing.assert_allclose(q[-1], np.linalg.solve(m.K, F), rtol=1e-9,
+                               atol=1e-12 * np.abs(np.linalg.solve(m.K, F)).max())
+
+
+@pytest.mark.parametrize("mu", [0.05, 0.2, 0.5])
+def test_den_hartog_optimum_on_isolated_primary(mu):
+    """Primary J-k (undamped) + ring: the classical optimum has the smallest peak receptance."""
+    J, k = 1.0, 1.0e6
+    wn = np.sqrt(k / J)
+    Jd = mu * J
+
+    def peak(f_ratio, zeta):
+        kd = Jd * (f_ratio * wn) ** 2
+        cd = 2 * zeta * Jd * wn
+        M = np.diag([J, Jd])
+        K = np.array([[k + kd, -kd], [-kd, kd]])
+        C = np.array([[cd, -cd], [-cd, cd]])
+        w = np.linspace(0.5, 1.5, 4001) * wn
+        H = frequency_response(M, C, K, w / (2 * np.pi), load_dof=0, response_dof=0)
+        return np.abs(H).max() * k  # dynamic amplification
+
+    f_opt = 1 / (1 + mu)
+    z_opt = np.sqrt(3 * mu / (8 * (1 + mu) ** 3))
+    best = peak(f_opt, z_opt)
+    assert best == pytest.approx(np.sqrt(1 + 2 / mu), rel=0.03)  # Den Hartog's peak value
+    for df, dz in [(0.03, 0), (-0.03, 0), (0, 0.3 * z_opt), (0, -0.3 * z_opt)]:
+        assert peak(f_opt + df, z_opt + dz) > best
+
+
+def test_untuned_viscous_damper_optimum():
+    """Houdaille damper: zeta_opt = 1 / sqrt(2 (1 + mu) (2 + mu)) minimises the peak."""
+    J, k, mu = 1.0, 1.0e6, 0.25
+    wn = np.sqrt(k / J)
+
+    def peak(zeta):
+        c = 2 * zeta * mu * J * wn
+        M, K = np.diag([J, mu * J]), np.array([[k, 0.0], [0.0, 0.0]])
+        C = np.array([[c, -c], [-c, c]])
+        w = np.linspace(0.3, 1.5, 6001) * wn
+        return np.abs(frequency_response(M, C, K, w / (2 * np.pi), 0, 0)).max()
+
+    z_opt = 1 / np.sqrt(2 * (1 + mu) * (2 + mu))
+    zs = z_opt * np.array([0.6, 0.8, 1.0, 1.25, 1.6])
+    peaks = [peak(z) for z in zs]
+    assert int(np.argmin(peaks)) == 2
+
+
+@pytest.mark.parametrize("changes, keys", [
+    ({"k_nn12": 4e8}, "k_nn11, k_nn12, k_nn22"),
+    ({"k_t1th": 5e6, "k_t2th": 5e6}, "k_t1th"),
+])
+def test_non_positive_definite_stiffness_rejected_naming_keys(changes, keys):
+    with pytest.raises(ParameterError, match="not positive definite") as err:
+        assemble(P.updated(changes))
+    assert keys in str(err.value)
+
+
+def test_uncoupled_model_separates_transverse_from_torsion():
+    m = assemble(P, coupling=False)
+    trans = [m.index(d) for d in ("u_n1", "u_n2", "u_t1", "u_t2")]
+    tors = [i for i in range(m.ndof) if i not in trans]
+    for mat in (m.M, m.C, m.K):
+        assert np.abs(mat[np.ix_(trans, tors)]).max() == 0.0
