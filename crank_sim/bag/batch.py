@@ -19,7 +19,7 @@ import numpy as np
 from crank_sim import streams
 from crank_sim.bag.cdr import Codec, get_codec
 from crank_sim.bag.metadata import LATCHED_QOS, STREAM_QOS
-from crank_sim.bag.writer import BagWriter, StorageOptions
+from crank_sim.bag.writer import BagWriter, Opener, StorageOptions
 
 
 def _topic(namespace: str, name: str) -> str:
@@ -43,13 +43,16 @@ def write_result_bag(
     options: StorageOptions | None = None,
     codec: Codec | None = None,
     custom_data: dict[str, str] | None = None,
+    opener: Opener | None = None,
 ) -> Path:
     """Write ``result`` to a bag directory, or to one MCAP file if ``out_path`` ends in ``.mcap``.
 
     Topics (under ``namespace``): ``angular_displacement`` and ``transverse_displacement``
     (one block per ``block_samples`` samples, the last block may be shorter),
     ``speed_rpm`` and ``load`` (Float64 at ``status_rate`` Hz, on the grid k / rate),
-    ``time_reference`` (Int64 = epoch_ns, once at the first sample). Returns the path.
+    ``time_reference`` (Int64 = epoch_ns, once at the first sample). ``options``, ``opener``:
+    see :class:`~crank_sim.bag.writer.BagWriter`; ``codec``: CDR backend (default: rclpy if
+    it imports, else rosbags). Returns the path.
     """
     if block_samples < 1:
         raise ValueError(f"block_samples must be >= 1, got {block_samples}")
@@ -86,7 +89,7 @@ def write_result_bag(
     def stamp(seconds: float) -> int:
         return epoch_ns + int(round(seconds * 1e9))
 
-    bag = BagWriter(out_path, options, custom_data=custom)
+    bag = BagWriter(out_path, options, custom_data=custom, opener=opener)
     try:
         ft = streams.TYPE_FLOAT64_MULTI_ARRAY
         bag.add_topic(topics["ref"], streams.TYPE_INT64, offered_qos_profiles=[LATCHED_QOS])

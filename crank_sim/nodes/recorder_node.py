@@ -24,9 +24,11 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from crank_sim import streams
@@ -41,11 +43,8 @@ def default_bag_dir() -> str:
     return datetime.now().strftime("crank_bag_%Y%m%d-%H%M%S")
 
 
-def _desc(text: str, ptype: int | None = None) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=text, read_only=True)
-    if ptype is not None:
-        d.type = ptype
-    return d
+def _desc(text: str) -> ParameterDescriptor:
+    return ParameterDescriptor(description=text, read_only=True)
 
 
 class RecorderNode(Node):
@@ -67,8 +66,10 @@ class RecorderNode(Node):
         super().__init__(node_name, **node_kwargs)
         p = self.declare_parameter
         p("bag_dir", "", _desc("Bag directory to create (default crank_bag_<date>-<time>)"))
-        p("topics", [], _desc("Topics to record; empty = <namespace>/* and /diagnostics",
-                              ParameterType.PARAMETER_STRING_ARRAY))
+        # Typed but unset by default: an empty list literal would be typed BYTE_ARRAY.
+        p("topics", Parameter.Type.STRING_ARRAY,
+          _desc("Topics to record (relative names resolve in the node namespace); "
+                "unset = <namespace>/* and /diagnostics"))
         p("compression", "zstd", _desc("Chunk compression: zstd, lz4 or none"))
         p("chunk_size", 768 * 1024, _desc("Uncompressed chunk size in bytes"))
         p("flush_period", 0.5, _desc("Max age (s) of unflushed data: the data at risk on a crash"))
@@ -90,7 +91,11 @@ class RecorderNode(Node):
         )
         ns = self.get_namespace()
         self._prefix = ns.rstrip("/") if ns != "/" else streams.DEFAULT_NAMESPACE
-        self._explicit = {self._resolve(t) for t in g("topics") if t}
+        try:
+            topics = list(g("topics") or [])
+        except ParameterUninitializedException:
+            topics = []
+        self._explicit = {self._resolve(t) for t in topics if t}
         self.bag_dir = bag_dir or str(g("bag_dir")) or default_bag_dir()
         self._writer = BagWriter(
             self.bag_dir, options, custom_data={"crank_sim.source": "recorder_node"},

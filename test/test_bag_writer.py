@@ -1,0 +1,440 @@
+"""Bag writer and batch bags, read back with readers this project did not write.
+
+``rosbags`` (AnyReader on the bag directory) and ``mcap``'s reader open every bag;
+every message deserialises; counts equal what was written; sample time is
+continuous across blocks. Also: rosbag2 format details, splitting, both CDR
+backends, and the error cases (unwritable / non-empty directory, ENOSPC midway).
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import NonSeekingReader, make_reader
+from rosbags.highlevel import AnyReader
+
+from crank_sim import streams
+from crank_sim.bag import schemas
+from crank_sim.bag._builtin_msgs import MSG_TEXT, TYPE_HASH
+from crank_sim.bag.batch import write_result_bag
+from crank_sim.bag.cdr import get_codec, msg_to_block
+from crank_sim.bag.export import export_topic
+from crank_sim.bag.info import bag_info
+from crank_sim.bag.metadata import read_metadata
+from crank_sim.bag.recover import recover_bag
+from crank_sim.bag.writer import BagError, BagExistsError, BagWriteError, BagWriter, StorageOptions
+from crank_sim.cli import main as cli_main
+
+DOFS = ("u_n1", "u_n2", "phi_L", "u_t1", "u_t2", "phi_P", "phi_TVD")
+EPOCH_NS = 1_700_000_000 * 10**9
+ANG = "/crank/angular_displacement"
+TRA = "/crank/transverse_displacement"
+
+
+@dataclass
+class FakeResult:
+    """Duck type of crank_sim.simulation.SimulationResult."""
+
+    t: np.ndarray
+    epoch_ns: int
+    fs: float
+    dofs: tuple[str, ...]
+    q: np.ndarray
+    rpm: np.ndarray
+    load: np.ndarray
+
+
+def fake_result(seconds: float = 1.0, fs: float = 20000.0, seed: int = 0) -> FakeResult:
+    n = int(round(seconds * fs))
+    t = np.arange(n) / fs
+    rng = np.random.default_rng(seed)
+    q = np.column_stack(
+        [1e-4 * np.sin(2 * np.pi * 25.0 * (k + 1) * t) + 1e-7 * rng.standard_normal(n)
+         for k in range(len(DOFS))]
+    )
+    return FakeResult(t, EPOCH_NS, fs, DOFS, q, 3000.0 + 100.0 * t, 0.5 + 0.1 * t)
+
+
+def expected_counts(r: FakeResult, block: int = 200, rate: float = 20.0) -> dict[str, int]:
+    n = len(r.t)
+    blocks = -(-n // block)
+    status = int(np.floor(r.t[-1] * rate + 1e-9)) + 1
+    return {ANG: blocks, TRA: blocks, "/crank/speed_rpm": status, "/crank/load": status,
+            "/crank/time_reference": 1}
+
+
+def read_all_rosbags(path: Path) -> dict[str, list]:
+    """Every message deserialised by rosbags, per topic: (log_time, msg)."""
+    out: dict[str, list] = {}
+    with AnyReader([path]) as reader:
+        for conn, ts, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((ts, reader.deserialize(raw, conn.msgtype)))
+    return out
+
+
+def check_stream(msgs: list, columns: tuple[str, ...], fs: float, n_total: int) -> np.ndarray:
+    blocks = []
+    for _, m in msgs:
+        cols, block = msg_to_block(m)
+        assert cols == columns
+        blocks.append(block)
+    data = np.vstack(blocks)
+    assert data.shape[0] == n_total
+    # Continuous on the sample grid across blocks: every step is one sample period.
+    np.testing.assert_allclose(np.diff(data[:, 0]), 1.0 / fs, rtol=0, atol=1e-9)
+    return data
+
+
+def test_batch_bag_directory_reads_with_rosbags_and_mcap(tmp_path: Path) -> None:
+    r = fake_result(1.0)
+    bag = write_result_bag(r, tmp_path / "run1")
+    assert sorted(os.listdir(bag)) == ["metadata.yaml", "run1_0.mcap"]
+    want = expected_counts(r)
+
+    got = read_all_rosbags(bag)
+    assert {k: len(v) for k, v in got.items()} == want
+    ang_cols = streams.angular_columns(DOFS)
+    data = check_stream(got[ANG], ang_cols, r.fs, len(r.t))
+    np.testing.assert_array_equal(data[:, 1], r.q[:, DOFS.index("phi_L")])
+    check_stream(got[TRA], streams.transverse_columns(), r.fs, len(r.t))
+    assert got["/crank/time_reference"][0][1].data == EPOCH_NS
+    # Stamped in simulated time: block log time = epoch + time of its last sample.
+    ts, m = got[ANG][0]
+    assert ts == EPOCH_NS + int(round(msg_to_block(m)[1][-1, 0] * 1e9))
+
+    with open(bag / "run1_0.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        header = reader.get_header()
+        summary = reader.get_summary()
+        assert header.profile == "ros2"
+        assert summary.statistics.message_count == sum(want.values())
+        assert summary.chunk_indexes and all(c.compression == "zstd" for c in summary.chunk_indexes)
+        for schema in summary.schemas.values():
+            assert schema.encoding == "ros2msg"
+        by_name = {s.name: s for s in summary.schemas.values()}
+        text = by_name[streams.TYPE_FLOAT64_MULTI_ARRAY].data.decode()
+        assert "\n" + "=" * 80 + "\nMSG: std_msgs/MultiArrayLayout\n" in text
+        assert "MSG: std_msgs/MultiArrayDimension\n" in text
+        for ch in summary.channels.values():
+            assert ch.message_encoding == "cdr"
+            qos = yaml.safe_load(ch.metadata["offered_qos_profiles"])
+            assert qos[0]["reliability"] == "reliable"
+            assert ch.metadata["topic_type_hash"].startswith("RIHS01_")
+        meta = list(reader.iter_metadata())
+        assert [m.name for m in meta] == ["rosbag2"]
+        inner = yaml.safe_load(meta[0].metadata["serialized_metadata"])
+        assert inner["message_count"] == sum(want.values())
+        decoded = sum(1 for _ in reader.iter_messages())
+        assert decoded == sum(want.values())
+
+
+def test_metadata_yaml_has_rosbag2_v9_keys(tmp_path: Path) -> None:
+    r = fake_result(0.5)
+    bag = write_result_bag(r, tmp_path / "b")
+    doc = yaml.safe_load((bag / "metadata.yaml").read_text())
+    info = doc["rosbag2_bagfile_information"]
+    for key in ("version", "storage_identifier", "duration", "starting_time", "message_count",
+                "topics_with_message_count", "compression_format", "compression_mode",
+                "relative_file_paths", "files", "custom_data", "ros_distro"):
+        assert key in info
+    assert info["version"] == 9 and info["storage_identifier"] == "mcap"
+    assert info["relative_file_paths"] == ["b_0.mcap"]
+    assert info["starting_time"]["nanoseconds_since_epoch"] == EPOCH_NS
+    assert info["duration"]["nanoseconds"] == int(round(r.t[-1] * 1e9))
+    assert "&id" not in (bag / "metadata.yaml").read_text()  # no YAML anchors
+    counts = {t["topic_metadata"]["name"]: t["message_count"]
+              for t in info["topics_with_message_count"]}
+    assert counts == expected_counts(r)
+    for t in info["topics_with_message_count"]:
+        tm = t["topic_metadata"]
+        assert tm["serialization_format"] == "cdr"
+        assert isinstance(tm["offered_qos_profiles"], list)
+        assert tm["offered_qos_profiles"][0]["history"] == "keep_last"
+        assert tm["type_description_hash"] == schemas.type_hash(tm["type"])
+    latched = next(t for t in info["topics_with_message_count"]
+                   if t["topic_metadata"]["name"] == "/crank/time_reference")
+    assert latched["topic_metadata"]["offered_qos_profiles"][0]["durability"] == "transient_local"
+
+
+def test_single_mcap_file_output(tmp_path: Path) -> None:
+    r = fake_result(0.3)
+    out = write_result_bag(r, tmp_path / "one.mcap", block_samples=100, status_rate=10.0)
+    assert out.is_file() and not (tmp_path / "metadata.yaml").exists()
+    with AnyReader([out]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts == expected_counts(r, 100, 10.0)
+    with pytest.raises(BagExistsError):
+        write_result_bag(r, out)
+
+
+@pytest.mark.parametrize("backend", ["rclpy", "rosbags"])
+def test_cdr_backends_agree(backend: str, tmp_path: Path) -> None:
+    codec = get_codec(backend)
+    r = fake_result(0.2)
+    bag = write_result_bag(r, tmp_path / f"b_{backend}", block_samples=150, codec=codec)
+    got = read_all_rosbags(bag)
+    check_stream(got[ANG], streams.angular_columns(DOFS), r.fs, len(r.t))
+    other = get_codec("rosbags" if backend == "rclpy" else "rclpy")
+    blk = np.arange(12.0).reshape(4, 3)
+    cols = ("t", "phi_L", "phi_P")
+    for data in (codec.encode_block(cols, blk), other.encode_block(cols, blk)):
+        c, b = msg_to_block(codec.decode(streams.TYPE_FLOAT64_MULTI_ARRAY, data))
+        assert c == cols
+        np.testing.assert_array_equal(b, blk)
+    assert codec.encode_float64(1.25) == other.encode_float64(1.25)
+    assert codec.encode_int64(EPOCH_NS) == other.encode_int64(EPOCH_NS)
+
+
+def test_builtin_definitions_match_installed_files() -> None:
+    for type_name, text in MSG_TEXT.items():
+        path = schemas._installed_file(type_name, ".msg")
+        if path is None:
+            pytest.skip("ROS interface packages not installed")
+        assert path.read_text() == text, type_name
+        assert schemas.type_hash(type_name) == TYPE_HASH[type_name]
+
+
+def test_definitions_without_installed_files(monkeypatch: pytest.MonkeyPatch) -> None:
+    installed = schemas.message_definition("diagnostic_msgs/msg/DiagnosticArray")
+    schemas.msg_text.cache_clear()
+    schemas.message_definition.cache_clear()
+    schemas.type_hash.cache_clear()
+    monkeypatch.setattr(schemas, "_installed_file", lambda *a: None)
+    try:
+        builtin = schemas.message_definition("diagnostic_msgs/msg/DiagnosticArray")
+        assert builtin == installed
+        assert [ln for ln in builtin.splitlines() if ln.startswith("MSG: ")] == [
+            "MSG: diagnostic_msgs/DiagnosticStatus", "MSG: diagnostic_msgs/KeyValue",
+            "MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]
+        assert schemas.type_hash("std_msgs/msg/Float64").startswith("RIHS01_")
+    finally:
+        schemas.msg_text.cache_clear()
+        schemas.message_definition.cache_clear()
+        schemas.type_hash.cache_clear()
+
+
+@pytest.mark.parametrize("compression", ["lz4", "none"])
+def test_compression_option(compression: str, tmp_path: Path) -> None:
+    bag = write_result_bag(fake_result(0.2), tmp_path / "c",
+                           options=StorageOptions(compression=compression, chunk_size=64 * 1024))
+    with open(bag / "c_0.mcap", "rb") as fh:
+        s = make_reader(fh).get_summary()
+    assert len(s.chunk_indexes) > 1
+    assert {c.compression for c in s.chunk_indexes} == {"" if compression == "none" else "lz4"}
+    assert sum(len(v) for v in read_all_rosbags(bag).values()) == s.statistics.message_count
+
+
+@pytest.mark.parametrize("how", ["size", "duration"])
+def test_split_by_size_or_duration(how: str, tmp_path: Path) -> None:
+    opts = (StorageOptions(max_file_size=400_000) if how == "size"
+            else StorageOptions(max_file_duration=0.5))
+    r = fake_result(2.0)
+    bag = write_result_bag(r, tmp_path / "s", options=opts)
+    info = read_metadata(bag)
+    names = info["relative_file_paths"]
+    assert len(names) >= 3 and names[:3] == ["s_0.mcap", "s_1.mcap", "s_2.mcap"]
+    assert sum(f["message_count"] for f in info["files"]) == info["message_count"]
+    got = read_all_rosbags(bag)
+    assert {k: len(v) for k, v in got.items()} == expected_counts(r)
+    check_stream(got[ANG], streams.angular_columns(DOFS), r.fs, len(r.t))
+    for name in names:
+        size = (bag / name).stat().st_size
+        with open(bag / name, "rb") as fh:
+            s = make_reader(fh).get_summary()
+        span = (s.statistics.message_end_time - s.statistics.message_start_time) * 1e-9
+        if how == "size":
+            assert size <= 400_000 + 64 * 1024  # summary and last message may overshoot
+        else:
+            assert span < 0.5
+        assert len(s.channels) == 5  # every file is self-contained
+
+
+def test_refuses_non_empty_directory(tmp_path: Path) -> None:
+    target = tmp_path / "bag"
+    target.mkdir()
+    (target / "notes.txt").write_text("keep me")
+    with pytest.raises(BagExistsError, match="not empty"):
+        write_result_bag(fake_result(0.1), target)
+    assert sorted(os.listdir(target)) == ["notes.txt"]
+    assert (target / "notes.txt").read_text() == "keep me"
+    (tmp_path / "empty").mkdir()
+    write_result_bag(fake_result(0.1), tmp_path / "empty")  # an empty directory is fine
+
+
+def test_unwritable_directory(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(BagError, match="cannot create bag"):
+        BagWriter(blocker / "bag")
+    if os.geteuid() != 0:  # root ignores permission bits
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        try:
+            with pytest.raises(BagError, match="cannot create bag"):
+                BagWriter(ro / "bag")
+        finally:
+            ro.chmod(0o700)
+    assert cli_main(["bag", "info", str(tmp_path / "missing")]) == 2
+
+
+class FullDisk:
+    """File object that fails with ENOSPC once ``limit`` bytes have been written."""
+
+    def __init__(self, path: Path, limit: int) -> None:
+        self._fh = open(path, "xb")  # noqa: SIM115
+        self._limit = limit
+        self.written = 0
+
+    def write(self, data: bytes) -> int:
+        if self.written + len(data) > self._limit:
+            room = self._limit - self.written
+            if room > 0:  # a short write, then the disk is full
+                self._fh.write(bytes(data[:room]))
+                self.written += room
+            self._fh.flush()
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        self.written += len(data)
+        return self._fh.write(data)
+
+    def tell(self) -> int:
+        return self.written
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    def fileno(self) -> int:
+        return self._fh.fileno()
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def test_enospc_midway_keeps_what_was_written(tmp_path: Path) -> None:
+    bag = tmp_path / "full"
+    opts = StorageOptions(chunk_size=64 * 1024)
+    with pytest.raises(BagWriteError, match="No space left on device") as err:
+        write_result_bag(fake_result(2.0), bag, options=opts,
+                         opener=lambda p: FullDisk(p, 600_000))
+    assert "recover" in str(err.value)
+    durable = read_metadata(bag)["message_count"]
+    assert durable > 0
+    # The file on disk is readable up to the failure with a non-seeking reader.
+    with open(bag / "full_0.mcap", "rb") as fh:
+        n = 0
+        with pytest.raises(Exception):  # noqa: B017 - the torn tail
+            for _ in NonSeekingReader(fh).iter_messages(log_time_order=False):
+                n += 1
+    assert n == durable
+    rep = recover_bag(bag)
+    assert rep.message_count == durable
+    got = read_all_rosbags(bag)
+    assert sum(len(v) for v in got.values()) == durable
+    check_stream(got[ANG], streams.angular_columns(DOFS), 20000.0, 200 * len(got[ANG]))
+
+
+def test_write_after_error_and_close_idempotent(tmp_path: Path) -> None:
+    w = BagWriter(tmp_path / "w", StorageOptions(chunk_size=2048),
+                  opener=lambda p: FullDisk(p, 5000))
+    w.add_topic("/x", streams.TYPE_FLOAT64)
+    data = get_codec().encode_float64(1.0)
+    with pytest.raises(BagWriteError):
+        for k in range(10_000):
+            w.write("/x", data, k)
+    with pytest.raises(BagWriteError):
+        w.write("/x", data, 0)
+    w.close()
+    w.close()
+
+
+def test_recover_after_truncation_and_cli(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    r = fake_result(2.0)
+    bag = write_result_bag(r, tmp_path / "t", options=StorageOptions(chunk_size=128 * 1024))
+    f = bag / "t_0.mcap"
+    size = f.stat().st_size
+    with open(f, "r+b") as fh:
+        fh.truncate(int(size * 0.6))
+    assert cli_main(["bag", "info", str(bag)]) == 2
+    assert "recover" in capsys.readouterr().err
+    assert cli_main(["bag", "recover", str(bag)]) == 0
+    got = read_all_rosbags(bag)
+    total = sum(expected_counts(r).values())
+    assert 0.4 * total < sum(len(v) for v in got.values()) < total
+    assert (bag / "t_0.mcap.damaged").exists()
+    info = read_metadata(bag)
+    assert info["message_count"] == sum(len(v) for v in got.values())
+    assert cli_main(["bag", "recover", str(bag)]) == 0  # already valid: nothing to do
+    assert "0 file(s) rebuilt" in capsys.readouterr().out
+
+
+def test_info_reports_rate_and_gaps(tmp_path: Path) -> None:
+    r = fake_result(1.0)
+    keep = np.ones(len(r.t), bool)
+    keep[4000:4400] = False  # two blocks missing
+    r2 = FakeResult(r.t[keep], r.epoch_ns, r.fs, r.dofs, r.q[keep], r.rpm[keep], r.load[keep])
+    bag = write_result_bag(r2, tmp_path / "g")
+    info = bag_info(bag)
+    ang = next(t for t in info["topics"] if t["name"] == ANG)
+    assert ang["stream"]["fs"] == pytest.approx(20000.0)
+    assert ang["stream"]["gap_count"] == 1
+    assert ang["stream"]["missing_samples"] == 400
+    assert ang["count"] == 98
+    assert info["duration_s"] == pytest.approx(r.t[-1])
+
+
+def test_export_csv_and_npz(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    r = fake_result(0.25)
+    bag = write_result_bag(r, tmp_path / "e")
+    out = tmp_path / "ang.npz"
+    assert cli_main(["bag", "export", str(bag), "--topic", ANG, "--out", str(out)]) == 0
+    z = np.load(out)
+    np.testing.assert_array_equal(z["t"], r.t)
+    np.testing.assert_array_equal(z["phi_P"], r.q[:, DOFS.index("phi_P")])
+    assert int(z["epoch_ns"]) == EPOCH_NS
+    np.testing.assert_array_equal(z["time_ns"], EPOCH_NS + np.round(r.t * 1e9).astype(np.int64))
+    csv = tmp_path / "tr.csv"
+    export_topic(bag, TRA, csv)
+    lines = csv.read_text().splitlines()
+    assert lines[0] == "time_ns,t,u_n1,u_n2,u_t1,u_t2"
+    assert len(lines) == len(r.t) + 1
+    row = lines[7].split(",")
+    assert int(row[0]) == EPOCH_NS + int(round(r.t[6] * 1e9))
+    assert float(row[2]) == r.q[6, DOFS.index("u_n1")]
+    export_topic(bag, "/crank/speed_rpm", tmp_path / "rpm.csv")
+    assert (tmp_path / "rpm.csv").read_text().splitlines()[0] == "log_time_ns,publish_time_ns,data"
+    assert cli_main(["bag", "export", str(bag), "--topic", "/nope", "--out", str(csv)]) == 2
+
+
+def test_writer_flushes_by_age(tmp_path: Path) -> None:
+    now = [0.0]
+    w = BagWriter(tmp_path / "a", StorageOptions(flush_period=0.5), clock=lambda: now[0])
+    w.add_topic("/x", streams.TYPE_FLOAT64)
+    data = get_codec().encode_float64(2.0)
+    w.write("/x", data, 1)
+    assert w.durable_count == 0
+    now[0] = 0.4
+    assert not w.maybe_flush()
+    now[0] = 0.6
+    assert w.maybe_flush() and w.durable_count == 1
+    # A flushed-but-unfinished file is readable without its summary.
+    with open(w.files[0], "rb") as fh:
+        assert sum(1 for _ in _iter_ok(NonSeekingReader(fh))) == 1
+    now[0] = 2.0
+    w.write("/x", data, 2)
+    w.flush()
+    assert read_metadata(tmp_path / "a")["message_count"] == 2  # rewritten on flush
+    w.close()
+    assert read_metadata(tmp_path / "a")["topics_with_message_count"][0]["message_count"] == 2
+
+
+def _iter_ok(reader: NonSeekingReader):
+    try:
+        yield from reader.iter_messages(log_time_order=False)
+    except Exception:
+        return
