@@ -1,0 +1,348 @@
+"""ROS 2 node ``spectrum_node``: rolling spectra, engine-order spectra and peaks of the streams.
+
+Subscribes (relative names, namespace ``/crank`` by default, sensor-data QoS):
+``angular_displacement`` and ``transverse_displacement`` (blocks in the
+:mod:`crank_sim.streams` layout) and ``speed_rpm`` (``std_msgs/Float64``; each
+sample is stamped with the newest stream time received, see
+:class:`~crank_sim.orders.SpeedTrack`).
+
+Publishes at ``publish_rate`` (reliable, :data:`~crank_sim.nodes.messages.STREAM_QOS`):
+
+- ``spectrum/angular``, ``spectrum/transverse``: ``Float64MultiArray`` in the
+  block layout (``block_to_msg``: dim[0] label ``sample`` = one row per bin),
+  columns ``f_hz,<channel>...``; bins 0 .. fs/2 step fs/length; values are
+  single-sided peak amplitudes (rad, m) or, with ``scaling=psd``, unit^2/Hz.
+- ``orders/angular``, ``orders/transverse``: columns ``order,<channel>...``,
+  orders 0 .. ``max_order`` step 1/(2 ``order_cycles``), amplitudes.
+- ``spectrum/peaks``: ``std_msgs/String`` holding JSON (schema
+  :data:`PEAKS_SCHEMA`)::
+
+    {"schema": "crank_sim.spectrum_peaks/1",
+     "stamp_ns": int,              # node clock at publishing
+     "window": str, "scaling": str, "length": int, "overlap": float,
+     "streams": {"angular" | "transverse": {
+        "t": float,                # stream time of the newest sample, s
+        "fs": float, "df_hz": float, "order_resolution": float,
+        "frames": int,             # spectrum frames averaged since the last restart
+        "order_frames": int, "restarts": int,
+        "rpm": float | null,       # speed at t (rpm), source in "rpm_source"
+        "rpm_source": "speed_rpm" | "fallback_rpm" | null,
+        "channels": {<channel>: {
+           "peaks": [{"f_hz": float, "order": float | null, "amplitude": float}],
+           "order_peaks": [{"order": float, "amplitude": float}]}}}}}
+
+  Peaks are local maxima, largest first (``n_peaks`` per channel); position
+  and amplitude are refined for the window's scalloping; ``order`` of a
+  frequency peak is f_hz / (rpm / 60).
+
+Malformed blocks (wrong layout, NaN) are dropped with a throttled warning. Valid
+blocks are queued and analysed in one batch per stream at each publish. A gap
+in ``t`` restarts the averaging of that stream; a change of analysis parameter
+restarts all. Consumers unpack the spectrum/orders messages with
+:func:`msg_to_table` (``streams.parse_block`` insists on ``t`` first). Parameters:
+:data:`crank_sim.spectrum_params.SPECTRUM_PARAMETERS`, all changeable at run time.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from functools import partial
+from itertools import groupby
+from typing import Any
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+)
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64, Float64MultiArray, String
+
+from crank_sim.nodes.messages import SENSOR_QOS, STREAM_QOS, block_to_msg, msg_to_block
+from crank_sim.orders import SpeedTrack, StreamAnalyzer
+from crank_sim.parameters import ParameterError, ParamSpec
+from crank_sim.spectrum_params import (
+    NODE_NAME,
+    SPECTRUM_PARAMETERS,
+    SPECTRUM_SPECS,
+    build_settings,
+)
+from crank_sim.streams import (
+    DEFAULT_NAMESPACE,
+    TIME_COLUMN,
+    TOPIC_ANGULAR,
+    TOPIC_ORDERS_ANGULAR,
+    TOPIC_ORDERS_TRANSVERSE,
+    TOPIC_PEAKS,
+    TOPIC_SPECTRUM_ANGULAR,
+    TOPIC_SPECTRUM_TRANSVERSE,
+    TOPIC_SPEED,
+    TOPIC_TRANSVERSE,
+    LayoutError,
+    parse_block,
+)
+
+PEAKS_SCHEMA = "crank_sim.spectrum_peaks/1"
+#: stream key -> (input topic, spectrum topic, orders topic)
+STREAMS: dict[str, tuple[str, str, str]] = {
+    "angular": (TOPIC_ANGULAR, TOPIC_SPECTRUM_ANGULAR, TOPIC_ORDERS_ANGULAR),
+    "transverse": (TOPIC_TRANSVERSE, TOPIC_SPECTRUM_TRANSVERSE, TOPIC_ORDERS_TRANSVERSE),
+}
+#: Keys whose change only needs a new timer or speed setting, not new analyzers.
+_LIGHT_KEYS = {"publish_rate", "n_peaks", "scaling", "fallback_rpm", "speed_timeout"}
+#: A stream time this far (s) behind the newest one means a new stream epoch.
+_EPOCH_JUMP_S = 1.0
+WARN_THROTTLE_S = 5.0
+
+
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """ParameterDescriptor with the unit, meaning and allowed range of ``spec``.
+
+    Doubles use ``dynamic_typing`` so that ``3000`` is accepted for ``3000.0``;
+    ParamSpec.check then enforces type and range (at declare time and on set).
+    """
+    unit = f" [{spec.unit}]" if spec.unit else ""
+    d = ParameterDescriptor(
+        description=f"{spec.description}{unit}", additional_constraints=spec.range_text()
+    )
+    if spec.kind is int:
+        d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi), step=1)]
+    elif spec.kind is float:
+        d.floating_point_range = [
+            FloatingPointRange(from_value=float(spec.lo), to_value=float(spec.hi), step=0.0)
+        ]
+        d.dynamic_typing = True
+    return d
+
+
+def msg_to_table(msg: Float64MultiArray) -> tuple[tuple[str, ...], np.ndarray]:
+    """Unpack a spectrum/orders message (first column ``f_hz`` or ``order``) like a block.
+
+    Same layout rules as :func:`crank_sim.streams.parse_block`, which insists on
+    ``t`` as the first column; raises LayoutError.
+    """
+    dims = [(d.label, int(d.size), int(d.stride)) for d in msg.layout.dim]
+    if len(dims) == 2:
+        first, _, rest = dims[1][0].partition(",")
+        dims[1] = (f"{TIME_COLUMN},{rest}", dims[1][1], dims[1][2])
+    else:
+        first = ""
+    data = np.frombuffer(memoryview(msg.data), dtype=np.float64) if len(msg.data) else np.empty(0)
+    columns, table = parse_block(dims, int(msg.layout.data_offset), data)
+    return (first.strip(), *columns[1:]), table
+
+
+class SpectrumNode(Node):
+    """Spectrum node; ``SpectrumNode(**node_kwargs)`` accepts rclpy Node kwargs.
+
+    E.g. ``context``, ``namespace`` (default ``/crank``), ``parameter_overrides``.
+    Raises ParameterError (naming the key) for an invalid override.
+    """
+
+    def __init__(self, node_name: str = NODE_NAME, **node_kwargs: Any) -> None:
+        node_kwargs.setdefault("namespace", DEFAULT_NAMESPACE)
+        super().__init__(node_name, **node_kwargs)
+        try:
+            self._values: dict[str, Any] = {}
+            for spec in SPECTRUM_PARAMETERS:
+                try:
+                    value = self.declare_parameter(spec.name, spec.default, descriptor(spec)).value
+                except (InvalidParameterValueException, InvalidParameterTypeException):
+                    raise ParameterError(
+                        f"parameter '{spec.name}': invalid override; allowed "
+                        f"{spec.range_text()} ({spec.kind.__name__})"
+                    ) from None
+                self._values[spec.name] = spec.check(value)
+            self._settings = build_settings(self._values)
+        except ParameterError:
+            self.destroy_node()
+            raise
+        self._speed = SpeedTrack(self._values["fallback_rpm"], self._values["speed_timeout"])
+        #: stream key -> analyzer (made for the first block of a column set; see flush()).
+        self.analyzers: dict[str, StreamAnalyzer] = {}
+        #: Malformed messages dropped so far.
+        self.dropped = 0
+        #: Peaks messages published so far.
+        self.published = 0
+        self._stream_t: float | None = None
+        self._pending_rpm: float | None = None
+        #: Valid blocks received per stream; the inbox holds those not yet analysed.
+        self.received = dict.fromkeys(STREAMS, 0)
+        self._inbox: dict[str, list[tuple[tuple[str, ...], np.ndarray]]] = {k: [] for k in STREAMS}
+        self._pub_spectrum = {}
+        self._pub_orders = {}
+        for key, (topic, spectrum_topic, orders_topic) in STREAMS.items():
+            self.create_subscription(
+                Float64MultiArray, topic, partial(self._on_block, key), SENSOR_QOS
+            )
+            self._pub_spectrum[key] = self.create_publisher(
+                Float64MultiArray, spectrum_topic, STREAM_QOS
+            )
+            self._pub_orders[key] = self.create_publisher(
+                Float64MultiArray, orders_topic, STREAM_QOS
+            )
+        self._pub_peaks = self.create_publisher(String, TOPIC_PEAKS, STREAM_QOS)
+        self.create_subscription(Float64, TOPIC_SPEED, self._on_speed, SENSOR_QOS)
+        self._timer = self.create_timer(1.0 / self._values["publish_rate"], self._publish)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        v = self._values
+        self.get_logger().info(
+            f"window {v['window']}, length {v['length']}, overlap {v['overlap']:g}, "
+            f"{v['averaging']} x{v['averages']}, orders to {v['max_order']:g}, "
+            f"publishing at {v['publish_rate']:g} Hz"
+        )
+
+    # --- parameters ----------------------------------------------------------
+    def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        try:
+            changes = {
+                p.name: SPECTRUM_SPECS[p.name].check(p.value)
+                for p in params
+                if p.name in SPECTRUM_SPECS
+            }
+            build_settings({**self._values, **changes})
+        except ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params: list[Parameter]) -> None:
+        changes = {
+            p.name: SPECTRUM_SPECS[p.name].check(p.value)
+            for p in params
+            if p.name in SPECTRUM_SPECS
+        }
+        if not changes:
+            return
+        self._values.update(changes)
+        self._speed.fallback_rpm = float(self._values["fallback_rpm"])
+        self._speed.timeout = float(self._values["speed_timeout"])
+        if "publish_rate" in changes:
+            self.destroy_timer(self._timer)
+            self._timer = self.create_timer(1.0 / self._values["publish_rate"], self._publish)
+        if set(changes) - _LIGHT_KEYS:
+            self._settings = build_settings(self._values)
+            self.analyzers.clear()  # restart averaging with the new settings
+            self.get_logger().info(
+                "analysis settings changed (" + ", ".join(sorted(changes)) + "): restarted"
+            )
+
+    # --- input ---------------------------------------------------------------
+    def _drop(self, what: str, exc: Exception) -> None:
+        self.dropped += 1
+        self.get_logger().warning(
+            f"dropped {what}: {exc} ({self.dropped} dropped so far)",
+            throttle_duration_sec=WARN_THROTTLE_S,
+        )
+
+    def _on_block(self, key: str, msg: Float64MultiArray) -> None:
+        try:
+            columns, block = msg_to_block(msg)
+        except LayoutError as exc:
+            self._drop(f"a block on '{STREAMS[key][0]}'", exc)
+            return
+        if block.shape[0] == 0:
+            return
+        self._advance_stream_time(float(block[0, 0]), float(block[-1, 0]))
+        self._inbox[key].append((columns, block))
+        self.received[key] += 1
+
+    def flush(self) -> None:
+        """Feed the blocks received since the last publish into the analyzers.
+
+        Blocks are analysed in batches at each publish (one call per stream
+        instead of one per block); gaps between them are still detected.
+        """
+        for key in self._inbox:
+            items, self._inbox[key] = self._inbox[key], []
+            for columns, group in groupby(items, key=lambda item: item[0]):
+                analyzer = self.analyzers.get(key)
+                if analyzer is None or analyzer.columns != columns:
+                    analyzer = StreamAnalyzer(columns, self._speed, self._settings)
+                    self.analyzers[key] = analyzer
+                blocks = [block for _, block in group]
+                try:
+                    analyzer.feed(blocks[0] if len(blocks) == 1 else np.concatenate(blocks))
+                except ValueError as exc:
+                    self._drop(f"{len(blocks)} block(s) on '{STREAMS[key][0]}'", exc)
+
+    def _advance_stream_time(self, t_first: float, t_last: float) -> None:
+        if self._stream_t is None or t_last < self._stream_t - _EPOCH_JUMP_S:
+            self._speed.clear()  # first block, or a new stream epoch
+            self._stream_t = t_last
+            if self._pending_rpm is not None:
+                self._speed.add(t_first, self._pending_rpm)
+                self._pending_rpm = None
+        self._stream_t = max(self._stream_t, t_last)
+
+    def _on_speed(self, msg: Float64) -> None:
+        rpm = float(msg.data)
+        if not np.isfinite(rpm):
+            self._drop(f"a '{TOPIC_SPEED}' sample", ValueError(f"speed {rpm} is not finite"))
+        elif self._stream_t is None:
+            self._pending_rpm = rpm
+        else:
+            self._speed.add(self._stream_t, rpm)
+
+    # --- output --------------------------------------------------------------
+    def _publish(self) -> None:
+        self.flush()
+        scaling = self._values["scaling"]
+        streams = {}
+        for key, analyzer in self.analyzers.items():
+            spectrum = analyzer.spectrum_table(scaling)
+            if spectrum is not None:
+                self._pub_spectrum[key].publish(
+                    block_to_msg(("f_hz", *analyzer.channels), spectrum)
+                )
+            orders = analyzer.order_table()
+            if orders is not None:
+                self._pub_orders[key].publish(block_to_msg(("order", *analyzer.channels), orders))
+            if analyzer.last_t is not None:
+                streams[key] = analyzer.summary(int(self._values["n_peaks"]))
+        if not streams:
+            return
+        doc = {
+            "schema": PEAKS_SCHEMA,
+            "stamp_ns": self.get_clock().now().nanoseconds,
+            "window": self._values["window"],
+            "scaling": scaling,
+            "length": int(self._values["length"]),
+            "overlap": float(self._values["overlap"]),
+            "streams": streams,
+        }
+        try:
+            text = json.dumps(doc, allow_nan=False, separators=(",", ":"))
+        except ValueError as exc:
+            self._drop("a peaks summary", exc)
+            return
+        self._pub_peaks.publish(String(data=text))
+        self.published += 1
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``spectrum_node``: spin until SIGINT/SIGTERM; exit 2 on a bad parameter."""
+    try:
+        with rclpy.init(args=args):
+            node = SpectrumNode()
+            rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ParameterError as exc:
+        print(f"spectrum_node: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

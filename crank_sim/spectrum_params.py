@@ -1,0 +1,114 @@
+"""Parameter table of the spectrum node (same :class:`~crank_sim.parameters.ParamSpec` style).
+
+All keys can be changed while the node runs; a change of any analysis setting
+restarts the averaging. :func:`build_settings` turns a value mapping into the
+core :class:`~crank_sim.orders.AnalyzerSettings` and checks the rules that
+span several keys.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from crank_sim.orders import AnalyzerSettings, OrderConfig
+from crank_sim.parameters import ParameterError, ParamSpec
+from crank_sim.spectrum import AVERAGING, SCALINGS, WINDOWS, SpectrumConfig
+
+NODE_NAME = "spectrum_node"
+
+
+def _p(name, default, unit, lo, hi, description) -> ParamSpec:
+    return ParamSpec(name, default, unit, description, lo, hi, group="spectrum")
+
+
+def _c(name, default, choices, description) -> ParamSpec:
+    return ParamSpec(name, default, "", description, choices=tuple(choices), group="spectrum")
+
+
+SPECTRUM_PARAMETERS: tuple[ParamSpec, ...] = (
+    _p("publish_rate", 5.0, "Hz", 0.1, 100.0, "rate of the spectrum, orders and peaks topics"),
+    _c("window", "hann", WINDOWS, "FFT window (flattop: amplitude within 1 % anywhere)"),
+    _p("length", 8192, "samples", 64, 524288,
+       "FFT frame length; resolution fs / length (0.41 s, 2.44 Hz at 20 kHz)"),
+    _p("overlap", 0.5, "", 0.0, 0.95, "fraction of a frame shared with the next frame"),
+    _c("averaging", "exponential", AVERAGING,
+       "Welch averaging: exponential (time constant 'averages' frames) or mean of last N"),
+    _p("averages", 8, "frames", 1, 1000, "frames averaged (last_n) or exponential time constant"),
+    _c("scaling", "amplitude", SCALINGS,
+       "spectrum topics: single-sided peak amplitude (unit) or PSD (unit^2/Hz)"),
+    ParamSpec("remove_mean", True, "", "subtract each frame's mean before windowing",
+              group="spectrum"),
+    _p("fs", 0.0, "Hz", 0.0, 1e6, "stream sample rate; 0 = take it from the t column"),
+    _p("gap_tolerance", 0.1, "periods", 1e-6, 0.49,
+       "allowed deviation of a t step from 1/fs before it counts as a gap (restart)"),
+    _p("fallback_rpm", 0.0, "rpm", 0.0, 20000.0,
+       "speed for order spectra while speed_rpm is absent or stale; 0 = pause orders"),
+    _p("speed_timeout", 1.0, "s", 0.05, 60.0,
+       "stream time after the last speed_rpm sample before it counts as absent"),
+    _p("samples_per_rev", 256, "1/rev", 16, 4096, "crank-angle resampling density"),
+    _p("order_cycles", 4, "cycles", 1, 256,
+       "720 deg cycles per order frame; order resolution 1 / (2 order_cycles)"),
+    _p("max_order", 12.0, "", 0.5, 2048.0,
+       "highest order published and searched for peaks (< samples_per_rev / 2)"),
+    _p("n_peaks", 5, "", 1, 50, "peaks per channel in the peaks JSON"),
+    _p("campbell_rpm_step", 100.0, "rpm", 1.0, 5000.0, "rpm bin width of the Campbell data"),
+    _p("campbell_rpm_max", 8000.0, "rpm", 100.0, 50000.0, "upper end of the Campbell rpm bins"),
+)
+
+SPECTRUM_SPECS: dict[str, ParamSpec] = {p.name: p for p in SPECTRUM_PARAMETERS}
+
+
+def defaults() -> dict[str, Any]:
+    """Every key with its default value."""
+    return {p.name: p.default for p in SPECTRUM_PARAMETERS}
+
+
+def check_values(values: Mapping[str, Any]) -> dict[str, Any]:
+    """Return ``values`` converted and range-checked; raises ParameterError naming the key."""
+    out = {}
+    for key, value in values.items():
+        spec = SPECTRUM_SPECS.get(key)
+        if spec is None:
+            raise ParameterError(
+                f"unknown parameter '{key}'; known: {', '.join(sorted(SPECTRUM_SPECS))}"
+            )
+        out[key] = spec.check(value)
+    return out
+
+
+def build_settings(values: Mapping[str, Any]) -> AnalyzerSettings:
+    """Core settings from a complete value mapping; ParameterError names the offending keys."""
+    v = {**defaults(), **check_values(values)}
+    if not v["max_order"] < v["samples_per_rev"] / 2:
+        raise ParameterError(
+            f"parameter 'max_order' = {v['max_order']:g} must be below samples_per_rev / 2 "
+            f"= {v['samples_per_rev'] / 2:g}"
+        )
+    if not v["campbell_rpm_step"] < v["campbell_rpm_max"]:
+        raise ParameterError(
+            f"parameter 'campbell_rpm_step' = {v['campbell_rpm_step']:g} must be below "
+            f"campbell_rpm_max = {v['campbell_rpm_max']:g} rpm"
+        )
+    spectrum = SpectrumConfig(
+        window=v["window"],
+        length=v["length"],
+        overlap=v["overlap"],
+        averaging=v["averaging"],
+        averages=v["averages"],
+        remove_mean=v["remove_mean"],
+        gap_tolerance=v["gap_tolerance"],
+    )
+    orders = OrderConfig(
+        samples_per_rev=v["samples_per_rev"],
+        cycles=v["order_cycles"],
+        max_order=v["max_order"],
+        rpm_step=v["campbell_rpm_step"],
+        rpm_max=v["campbell_rpm_max"],
+    )
+    try:
+        spectrum.validate()
+        orders.validate()
+    except ValueError as exc:  # pragma: no cover - the ranges above already exclude these
+        raise ParameterError(f"spectrum parameters: {exc}") from None
+    return AnalyzerSettings(spectrum=spectrum, orders=orders, fs=v["fs"])
