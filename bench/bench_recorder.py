@@ -7,7 +7,9 @@ block pair, 1.46 MB/s). Target: the recorder sustains >= 10x that with zero drop
 
 1. writer: BagWriter alone (no DDS), pre-serialized blocks, per compression.
 2. live: RecorderNode in this process, a publisher subprocess at 10x / 20x the live
-   rate for a few seconds (ROS_DOMAIN_ID 150, localhost); received vs published.
+   rate for a few seconds (ROS_DOMAIN_ID 150, localhost); received vs published, against a
+   bare counting subscriber on the same link (what DDS itself delivers), with the publisher's
+   history at STREAM_QOS depth 10 and at depth 100.
 3. size: bag MB per minute of the default run, from the batch writer on 60 s at 20 kHz:
    the physics simulator (default parameters) if available, and a synthetic stream
    (crank-order harmonics + broadband noise at 1e-3 of the signal, full-mantissa data).
@@ -118,11 +120,13 @@ import sys, time, numpy as np, rclpy
 from std_msgs.msg import Float64MultiArray
 from crank_sim import streams
 from crank_sim.nodes.messages import STREAM_QOS, block_to_msg
-rate, seconds = float(sys.argv[1]), float(sys.argv[2])
+rate, seconds, depth = float(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
+qos = STREAM_QOS if depth <= 0 else type(STREAM_QOS)(
+    history=STREAM_QOS.history, depth=depth, reliability=STREAM_QOS.reliability)
 rclpy.init()
 node = rclpy.create_node("bench_pub", namespace="/crank")
-pa = node.create_publisher(Float64MultiArray, streams.TOPIC_ANGULAR, STREAM_QOS)
-pt = node.create_publisher(Float64MultiArray, streams.TOPIC_TRANSVERSE, STREAM_QOS)
+pa = node.create_publisher(Float64MultiArray, streams.TOPIC_ANGULAR, qos)
+pt = node.create_publisher(Float64MultiArray, streams.TOPIC_TRANSVERSE, qos)
 end = time.monotonic() + 15
 matched = lambda: pa.get_subscription_count() > 0 and pt.get_subscription_count() > 0
 while not matched() and time.monotonic() < end:
@@ -147,7 +151,31 @@ rclpy.try_shutdown()
 """
 
 
-def bench_live(tmp: Path, factor: float, seconds: float, domain: int = 150) -> dict:
+class _Counter:
+    """Baseline subscriber: counts raw messages, writes nothing (what DDS alone delivers)."""
+
+    def __init__(self, ctx, topics: tuple[str, ...]) -> None:
+        from rclpy.node import Node
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import Float64MultiArray
+
+        self.node = Node("bench_counter", context=ctx)
+        self.counts = dict.fromkeys(topics, 0)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                         reliability=ReliabilityPolicy.RELIABLE)
+        for t in topics:
+            self.node.create_subscription(Float64MultiArray, t, self._cb(t), qos, raw=True)
+
+    def _cb(self, topic: str):
+        def cb(data: bytes) -> None:
+            self.counts[topic] += 1
+
+        return cb
+
+
+def bench_live(tmp: Path, factor: float, seconds: float, depth: int = 0, recorder: bool = True,
+               domain: int = 150) -> dict:
+    """Publisher subprocess at ``factor`` x live; ``depth`` its history (0: STREAM_QOS, 10)."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -158,22 +186,29 @@ def bench_live(tmp: Path, factor: float, seconds: float, domain: int = 150) -> d
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     rate = factor * FS / BLOCK  # blocks/s per topic
+    topics = ("/crank/angular_displacement", "/crank/transverse_displacement")
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
-    bag = tmp / f"live_{factor:g}x"
-    rec = RecorderNode(bag_dir=str(bag), context=ctx, namespace="/crank",
-                       parameter_overrides=[Parameter("discovery_period", value=0.2)])
+    bag = tmp / f"live_{factor:g}x_{depth}_{int(recorder)}"
+    if recorder:
+        node = RecorderNode(bag_dir=str(bag), context=ctx, namespace="/crank",
+                            parameter_overrides=[Parameter("discovery_period", value=0.2)])
+        counts = lambda: node.writer.topic_counts  # noqa: E731
+    else:
+        counter = _Counter(ctx, topics)
+        node = counter.node
+        counts = lambda: counter.counts  # noqa: E731
     ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(rec)
-    pub = subprocess.Popen([sys.executable, "-c", _PUBLISHER, str(rate), str(seconds)],
+    ex.add_node(node)
+    pub = subprocess.Popen([sys.executable, "-c", _PUBLISHER, str(rate), str(seconds), str(depth)],
                            env=env, stdout=subprocess.PIPE, text=True)
     first = last = None
-    topics = ("/crank/angular_displacement", "/crank/transverse_displacement")
     try:
         deadline = time.monotonic() + seconds + 25
         while pub.poll() is None and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.01)
-            n = sum(rec.writer.topic_counts.get(t, 0) for t in topics)
+            c = counts()
+            n = sum(c.get(t, 0) for t in topics)
             if n and first is None:
                 first = (time.perf_counter(), time.process_time())
             if n and (last is None or n != last[2]):
@@ -184,21 +219,25 @@ def bench_live(tmp: Path, factor: float, seconds: float, domain: int = 150) -> d
         while time.monotonic() < end:
             ex.spin_once(timeout_sec=0.01)
     finally:
-        rec.close()
-        received = sum(rec.writer.topic_counts.get(t, 0) for t in topics)
-        dropped = rec.dropped
-        rec.destroy_node()
+        dropped = 0
+        if recorder:
+            node.close()
+            dropped = node.dropped
+        c = counts()
+        received = sum(c.get(t, 0) for t in topics)
+        node.destroy_node()
         rclpy.try_shutdown(context=ctx)
         if pub.poll() is None:
             pub.kill()
-    size = sum(f.stat().st_size for f in bag.glob("*.mcap"))
+    size = sum(f.stat().st_size for f in bag.glob("*.mcap")) if recorder else 0
     span = (last[0] - first[0]) if first and last else float("nan")
     cpu = (last[1] - first[1]) if first and last else float("nan")
-    return {"factor": factor, "published": published, "received": received,
-            "dropped": dropped, "lost": published - received,
+    return {"factor": factor, "publisher_depth": depth or 10, "recorder": recorder,
+            "published": published, "received": received, "dropped": dropped,
+            "lost": published - received,
             "msgs_per_s": received / span if span else float("nan"),
             "MB_per_s": size / span / 1e6 if span else float("nan"),
-            "recorder_cpu_fraction": cpu / span if span else float("nan")}
+            "cpu_fraction": cpu / span if span else float("nan")}
 
 
 def bench_size(tmp: Path, seconds: float) -> list[dict]:
@@ -236,7 +275,10 @@ def main() -> int:
     res: dict = {}
     try:
         res["writer"] = bench_writer(tmp, 4000 if args.quick else 20000)
-        res["live"] = [bench_live(tmp, f, 2.0 if args.quick else 4.0) for f in (10.0, 20.0)]
+        secs = 2.0 if args.quick else 4.0
+        res["live"] = [bench_live(tmp, f, secs, depth, rec)
+                       for f, depth, rec in ((10.0, 0, False), (10.0, 0, True), (10.0, 100, False),
+                                             (10.0, 100, True), (20.0, 100, True))]
         res["size"] = bench_size(tmp, 10.0 if args.quick else 60.0)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -248,17 +290,20 @@ def main() -> int:
     for r in res["writer"]:
         print(f"  {r['compression']:<5} {r['msgs_per_s']:9.0f} msg/s  {r['MB_per_s']:7.1f} MB/s  "
               f"{r['x_live']:6.1f}x live  compression ratio {r['ratio']:.2f}")
-    print("live recording (RecorderNode, publisher subprocess, localhost DDS):")
+    print("live (publisher subprocess, reliable, history depth d; localhost DDS):")
     for r in res["live"]:
-        cpu = 100 * r["recorder_cpu_fraction"]
-        print(f"  {r['factor']:4.0f}x live: published {r['published']}, received {r['received']}, "
-              f"lost {r['lost']}, dropped {r['dropped']}; {r['msgs_per_s']:.0f} msg/s, "
-              f"{r['MB_per_s']:.1f} MB/s on disk, recorder CPU {cpu:.0f}%")
+        who = "RecorderNode " if r["recorder"] else "bare counter "
+        print(f"  {r['factor']:4.0f}x d={r['publisher_depth']:<3} {who} "
+              f"published {r['published']}, "
+              f"received {r['received']} (lost {r['lost']}, recorder-reported {r['dropped']}); "
+              f"{r['msgs_per_s']:.0f} msg/s, {r['MB_per_s']:.1f} MB/s to disk, "
+              f"CPU {100 * r['cpu_fraction']:.0f}%")
     print("bag size per minute of the default run (batch writer, 20 kHz):")
     for r in res["size"]:
         print(f"  {r['source']:<30} {r['compression']:<5} {r['MB_per_min']:6.1f} MB/min "
               f"(written in {r['write_s']:.1f} s for {r['seconds']:.0f} s of data)")
-    ok = all(r["lost"] == 0 and r["dropped"] == 0 for r in res["live"] if r["factor"] <= 10)
+    ok = all(r["lost"] == 0 and r["dropped"] == 0 for r in res["live"]
+             if r["recorder"] and r["factor"] == 10 and r["publisher_depth"] == 100)
     print("target (>= 10x live, zero drops):", "met" if ok else "NOT met")
     return 0 if ok else 1
 

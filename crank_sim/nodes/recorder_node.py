@@ -36,6 +36,8 @@ from crank_sim.bag.metadata import qos_from_rclpy
 from crank_sim.bag.writer import BagError, BagWriter, Opener, StorageOptions
 
 NODE_NAME = "recorder"
+#: Most messages taken from one subscription per executor callback.
+_DRAIN_MAX = 256
 
 
 def default_bag_dir() -> str:
@@ -108,6 +110,7 @@ class RecorderNode(Node):
         self._lost = 0  # sequence-number gaps (lost before reaching us)
         self._dropped = 0  # received but not written
         self._closed = False
+        self._drain_ok = True
         self._sim_time = bool(g("use_sim_time"))
         self._diag_pub = self.create_publisher(DiagnosticArray, streams.TOPIC_DIAGNOSTICS, 10)
         flush_tick = min(0.25, max(0.02, options.flush_period / 4))
@@ -224,8 +227,30 @@ class RecorderNode(Node):
     def _callback(self, topic: str) -> Callable[[bytes, dict[str, Any]], None]:
         def on_message(data: bytes, info: dict[str, Any]) -> None:
             self._on_message(topic, data, info)
+            if self._drain_ok:
+                self._drain(topic)
 
         return on_message
+
+    def _drain(self, topic: str) -> None:
+        """Take what else is queued on ``topic`` now: one executor wake-up per backlog.
+
+        The Python executor costs ~0.2 ms per callback; when messages queue up
+        (high rates, slow disk) this keeps the recorder ahead of the publishers.
+        """
+        sub = self._subs.get(topic)
+        if sub is None:
+            return
+        try:
+            for _ in range(_DRAIN_MAX):
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, True)
+                if taken is None:
+                    return
+                self._on_message(topic, taken[0], taken[1])
+        except Exception as exc:  # InvalidHandle on shutdown, or an rclpy without the API
+            self._warn_once("drain", f"not draining subscription queues: {exc}")
+            self._drain_ok = False
 
     def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
         if self._closed:
