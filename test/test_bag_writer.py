@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import errno
 import os
+import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +19,7 @@ import numpy as np
 import pytest
 import yaml
 from mcap.reader import NonSeekingReader, make_reader
+from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 
 from crank_sim import streams
@@ -133,6 +136,17 @@ def test_batch_bag_directory_reads_with_rosbags_and_mcap(tmp_path: Path) -> None
         decoded = sum(1 for _ in reader.iter_messages())
         assert decoded == sum(want.values())
 
+    # A third, independent parser of the schema text: mcap-ros2-support's dynamic decoder.
+    with open(bag / "run1_0.mcap", "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        n = 0
+        for _, channel, _, msg in reader.iter_decoded_messages():
+            if channel.topic == ANG:
+                assert msg.layout.dim[1].label == ",".join(ang_cols)
+                assert len(msg.data) == 200 * len(ang_cols)
+            n += 1
+        assert n == sum(want.values())
+
 
 def test_metadata_yaml_has_rosbag2_v9_keys(tmp_path: Path) -> None:
     r = fake_result(0.5)
@@ -189,6 +203,31 @@ def test_cdr_backends_agree(backend: str, tmp_path: Path) -> None:
         np.testing.assert_array_equal(b, blk)
     assert codec.encode_float64(1.25) == other.encode_float64(1.25)
     assert codec.encode_int64(EPOCH_NS) == other.encode_int64(EPOCH_NS)
+
+
+def test_batch_without_rclpy(tmp_path: Path) -> None:
+    """Batch use without ROS: rclpy unimportable, CDR from rosbags, same bag."""
+    code = (
+        "import sys; sys.modules['rclpy'] = None\n"
+        "import numpy as np\n"
+        "from types import SimpleNamespace as NS\n"
+        "from crank_sim.bag import write_result_bag\n"
+        "from crank_sim.bag.cdr import get_codec\n"
+        "assert get_codec().name == 'rosbags'\n"
+        "t = np.arange(1000) / 20000.0\n"
+        f"dofs = {DOFS!r}\n"
+        "r = NS(t=t, epoch_ns=10**18, fs=20000.0, dofs=dofs, q=np.zeros((1000, 7)),\n"
+        "       rpm=np.full(1000, 3000.0), load=np.full(1000, 0.5))\n"
+        f"write_result_bag(r, {str(tmp_path / 'norclpy')!r})\n"
+        "assert 'rclpy' not in [m for m in sys.modules if sys.modules[m] is not None]\n"
+    )
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 0, res.stderr
+    got = read_all_rosbags(tmp_path / "norclpy")
+    assert len(got[ANG]) == 5 and len(got["/crank/speed_rpm"]) == 1
+    check_stream(got[ANG], streams.angular_columns(DOFS), 20000.0, 1000)
 
 
 def test_builtin_definitions_match_installed_files() -> None:
