@@ -65,10 +65,12 @@ def read_summary(path: Path) -> Summary:
             summary = make_reader(fh).get_summary()
     except (McapError, OSError, ValueError, EOFError) as exc:
         raise BagError(
-            f"{path} is incomplete or damaged ({exc}); run 'crank_sim bag recover' on the bag"
+            f"{path} is incomplete or damaged ({exc}); if its recorder is no longer running, "
+            "run 'crank_sim bag recover' on the bag"
         ) from exc
     if summary is None:
-        raise BagError(f"{path} has no summary; run 'crank_sim bag recover' on the bag")
+        raise BagError(f"{path} has no summary (recorder still running or killed); "
+                       "once it is stopped, run 'crank_sim bag recover' on the bag")
     return summary
 
 
