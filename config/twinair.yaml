@@ -72,9 +72,34 @@
     load: 0.0                 # initial load command (0 motored .. 1 full load)
     max_speed_rate: 1000.0    # rpm/s, a crankshaft on a bench cannot jump speed
     max_load_rate: 5.0        # 1/s, load ramp limit
+    # --- faults (all healthy by default; settable at runtime for diagnostics work) ---
+    damper_aging: 0.0         # 0 new .. 1 hardened rubber: k_TVD x (1 + 0.6 a), c_TVD x (1 - 0.5 a)
+                              # (aged NR/EPDM: dynamic stiffness up, loss factor down)
+    ring_detached: false      # true = devulcanised ring: k_TVD x 1e-3, c_TVD = detached_friction
+    detached_friction: 0.05   # N m s/rad, estimate: oily sliding contact of a loose ring, ~0.4 %
+                              # of critical at the old tuning (the ring barely follows the hub)
+    misfire_cylinder: 0       # 0 none; 1 or 2 = that cylinder misfires (half orders appear)
+    misfire_severity: 1.0     # 1 = no combustion in the misfiring cylinder; 0.3 = partial burn
+    crank_stiffness_loss: 0.0 # fraction of k_thth lost (crack, 0 .. 0.9); coupling x sqrt(1 - x)
+    # --- sensors (published next to the raw displacements when enabled) ---
+    encoder_enabled: false    # incremental encoder / IAS at the pulley
+    encoder_lines: 360        # pulses per revolution: a 1-degree bench encoder
+    encoder_clock: 1.0e7      # Hz, edge timer: 0.1 us, 0.12 % of a pulse period at 2000 rpm
+    encoder_line_error: 2.0e-5  # rad rms graduation error (~4 arc-seconds, optical disc)
+    encoder_jitter: 2.0e-8    # s rms edge jitter (comparator noise of an optical head)
+    encoder_rate: 5000.0      # Hz, IAS output rate; above twice the 757 Hz torsional mode
+    accelerometer_enabled: false  # transverse accelerometer at a main bearing
+    accelerometer_crank: 0    # 0 middle main journal (mean of both cranks), 1 or 2 next to it
+    accelerometer_direction: 0.0  # deg from the cylinder axis: 0 = along the bore (vertical)
+    accelerometer_noise: 0.02 # m/s^2 rms: ICP accelerometer broadband noise ~2 mg
+    accelerometer_range: 500.0  # m/s^2 full scale (~50 g)
+    accelerometer_bits: 16    # ADC resolution: 500 / 2^15 = 0.015 m/s^2 per count
+    accelerometer_rate: 10000.0  # Hz, covers the bending modes up to 2.8 kHz with margin
+    sensor_seed: 0            # noise seed: equal seeds give equal sensor streams
     # --- simulator node ---
     block_period: 0.01        # s of simulated time per published block (200 samples)
     time_scale: 1.0           # 1 = real time; 0 = as fast as possible; != 1 publishes /clock
     status_rate: 20.0         # Hz, speed_rpm and load topics
     diagnostics_rate: 1.0     # Hz, /diagnostics
     max_catch_up: 0.5         # s, largest lag simulated at once after a stall
+    profile: none             # none | idle | runup | step-load (crank_sim run: --profile)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import linalg
 
+from crank_sim.faults import apply_model_faults
 from crank_sim.parameters import DAMPER_TYPES, ParameterError, Parameters
 
 SHAFT_DOFS = ("u_n1", "u_n2", "phi_L", "u_t1", "u_t2", "phi_P")
@@ -146,8 +147,10 @@ def assemble(
 
     ``coupling``, ``damper`` and ``boundary`` override the parameter values
     ``coupling``, ``damper`` and ``boundary``. Raises ParameterError naming the
-    keys when the configuration is not physical.
+    keys when the configuration is not physical. Model-side faults
+    (:func:`crank_sim.faults.apply_model_faults`) are applied first.
     """
+    p = apply_model_faults(p)
     coupling = bool(p["coupling"]) if coupling is None else coupling
     damper = p["damper"] if damper is None else damper
     boundary = p["boundary"] if boundary is None else boundary

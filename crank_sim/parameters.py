@@ -16,6 +16,8 @@ from typing import Any
 
 import yaml
 
+from crank_sim.profiles import PROFILES
+
 DAMPER_TYPES = ("none", "rubber", "wideband", "viscous")
 BOUNDARIES = ("driveline", "free")
 DAMPING_MODELS = ("modal", "rayleigh")
@@ -173,14 +175,60 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     _p("load", 0.0, "", 0.0, 1.0, "initial load command (0 motored, 1 full load)", "run"),
     _p("max_speed_rate", 1000.0, "rpm/s", 1e-3, 1e6, "speed ramp rate limit", "run"),
     _p("max_load_rate", 5.0, "1/s", 0.01, 1e3, "load ramp rate limit", "run"),
+    # --- faults (crank_sim.faults; applied in model.assemble and to the excitation) ---
+    _p("damper_aging", 0.0, "", 0.0, 1.0,
+       "rubber aging: k_TVD, k_TVD2 x (1 + 0.6 a), c_TVD, c_TVD2 x (1 - 0.5 a); 0 new, 1 hard",
+       "fault"),
+    _p("ring_detached", False, "", None, None,
+       "damper ring devulcanised: k_TVD, k_TVD2 x 1e-3, c_TVD, c_TVD2 -> detached_friction",
+       "fault"),
+    _p("detached_friction", 0.05, "N m s/rad", 0.0, 1e3,
+       "equivalent viscous friction of a detached ring sliding on the hub", "fault"),
+    _p("misfire_cylinder", 0, "", 0, 2, "misfiring cylinder: 0 none, 1 or 2", "fault"),
+    _p("misfire_severity", 1.0, "", 0.0, 1.0,
+       "share of the heat release the misfiring cylinder loses (1 = no combustion)", "fault"),
+    _p("crank_stiffness_loss", 0.0, "", 0.0, 0.9,
+       "fraction of k_thth lost (crack); k_t1th, k_t2th x sqrt(1 - x) keep K_s definite",
+       "fault"),
+    # --- sensors (crank_sim.sensors; published by the simulator node when enabled) ---
+    _p("encoder_enabled", False, "", None, None,
+       "incremental encoder at the pulley: instantaneous angular speed stream", "sensor"),
+    _p("encoder_lines", 360, "1/rev", 1, 100000, "encoder pulses per revolution", "sensor"),
+    _p("encoder_clock", 1.0e7, "Hz", 1e3, 1e10,
+       "edge timer clock; edge times are quantised up to the next tick", "sensor"),
+    _p("encoder_line_error", 2.0e-5, "rad", 0.0, 0.1,
+       "rms graduation error of the lines (fixed pattern, repeats every revolution)", "sensor"),
+    _p("encoder_jitter", 2.0e-8, "s", 0.0, 1e-3, "rms random jitter of each edge time", "sensor"),
+    _p("encoder_rate", 5000.0, "Hz", 1.0, 1e6,
+       "output rate of the IAS stream (last completed pulse held)", "sensor"),
+    _p("accelerometer_enabled", False, "", None, None,
+       "transverse accelerometer at a main bearing: acceleration stream", "sensor"),
+    _p("accelerometer_crank", 0, "", 0, 2,
+       "bearing location: 0 middle journal (mean of both cranks), 1 or 2 next to that crank",
+       "sensor"),
+    _p("accelerometer_direction", 0.0, "deg", -180.0, 180.0,
+       "fixed sensing direction from the cylinder axis, positive with rotation", "sensor"),
+    _p("accelerometer_noise", 0.02, "m/s^2", 0.0, 1e4, "rms white noise of the accelerometer",
+       "sensor"),
+    _p("accelerometer_range", 500.0, "m/s^2", 1e-3, 1e6, "ADC full scale (+- range, clipped)",
+       "sensor"),
+    _p("accelerometer_bits", 16, "", 1, 32, "ADC resolution over +- range", "sensor"),
+    _p("accelerometer_rate", 10000.0, "Hz", 1.0, 1e6,
+       "accelerometer output rate (4th-order anti-alias low-pass at 0.4 x rate below fs)",
+       "sensor"),
+    _p("sensor_seed", 0, "", 0, 2147483647, "seed of the sensor noise generators", "sensor"),
     # --- simulator node ---
     _p("block_period", 0.01, "s", 0.001, 1.0, "simulated time per published block", "node",
        runtime=False),
     _p("time_scale", 1.0, "", 0.0, 1000.0,
        "simulated seconds per wall second; 0 = as fast as possible; != 1 publishes /clock",
        "node", runtime=False),
-    _p("status_rate", 20.0, "Hz", 0.1, 1000.0, "rate of speed_rpm and load topics", "node"),
-    _p("diagnostics_rate", 1.0, "Hz", 0.01, 100.0, "rate of /diagnostics", "node"),
+    _p("status_rate", 20.0, "Hz", 0.1, 1000.0, "rate of speed_rpm and load topics", "node",
+       runtime=False),
+    _p("diagnostics_rate", 1.0, "Hz", 0.01, 100.0, "rate of /diagnostics", "node",
+       runtime=False),
+    ParamSpec("profile", "none", "", "built-in command schedule (none: commands only)",
+              choices=("none", *PROFILES), group="node"),
     _p("max_catch_up", 0.5, "s", 0.0, 60.0,
        "largest lag simulated in one go after a stall; beyond it a gap is reported", "node"),
 )

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from crank_sim.excitation import EngineExcitation
+from crank_sim.faults import cylinder_scale as fault_cylinder_scale
 from crank_sim.integrator import DEFAULT_HOLD, BlockIntegrator
 from crank_sim.model import CrankModel, assemble
 from crank_sim.parameters import Parameters
@@ -105,7 +106,7 @@ class Simulator:
         self.speed_command = float(p["speed_rpm"])
         self.load_command = float(p["load"])
         omega, load = self.speed_command * RPM, self.load_command
-        self.excitation = EngineExcitation(p, self.cylinder_scale)
+        self.excitation = EngineExcitation(p, fault_cylinder_scale(p, self.cylinder_scale))
         self._build(p)
         lb = self.integrator.lookback
         tau = np.arange(-lb, 1) / self._grid_rate
@@ -142,7 +143,8 @@ class Simulator:
         self.params = params
         if cylinder_scale is not None:
             self.cylinder_scale = cylinder_scale
-        self.excitation = EngineExcitation(params, self.cylinder_scale)
+        self.excitation = EngineExcitation(
+            params, fault_cylinder_scale(params, self.cylinder_scale))
         self._build(params)
         new = self.model.dofs
         src = [old_dofs.index(d) if d in old_dofs else old_dofs.index("phi_P") for d in new]

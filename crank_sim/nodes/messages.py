@@ -21,9 +21,10 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from crank_sim.streams import BlockLayout, parse_block
 
-#: Sample-block streams: reliable, a few blocks of history (REP 2003).
+#: Sample-block streams: reliable (REP 2003), 1 s of blocks of history so that a
+#: reliable consumer (a recorder) rides out a stall without losing blocks.
 STREAM_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE
+    history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE
 )
 #: Commands: reliable so that a single command is not lost.
 COMMAND_QOS = QoSProfile(

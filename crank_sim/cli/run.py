@@ -1,0 +1,105 @@
+"""``crank_sim run``: the live simulator (+ spectrum node, + recorder) in one process."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+from crank_sim.cli.core import add_model_options, parameters_from_args
+from crank_sim.profiles import DEFAULT_PROFILE, PROFILES
+
+STATUS_PERIOD_S = 0.5
+
+
+def _status_line(sim, elapsed: float) -> str:
+    rms = sim.rms()
+    ang = rms.get("twist", math.nan)
+    trans = max((rms.get(d, 0.0) for d in ("u_n1", "u_n2", "u_t1", "u_t2")), default=math.nan)
+    return (f"t={elapsed:6.1f} s  rpm={sim.sim.speed_rpm:7.1f}  load={sim.sim.load:4.2f}  "
+            f"rms twist={ang:.3e} rad  rms u_max={trans:.3e} m  "
+            f"rtf={sim.real_time_factor():.3f}  blocks={sim.published_blocks}")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from crank_sim.cli import CliError
+
+    if args.duration is not None and not (0 < args.duration < math.inf):
+        raise CliError(f"--duration {args.duration}: allowed (0, inf) s")
+    params = parameters_from_args(args, {"profile": args.profile})  # validated here: exit 2
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from crank_sim.nodes.simulator_node import SimulatorNode
+
+    overrides = [Parameter(k, value=v) for k, v in params.values.items()]
+    tty = sys.stdout.isatty()
+    recorder = None
+    try:
+        with rclpy.init(args=["--ros-args", *args.ros_args] if args.ros_args else None):
+            nodes = [SimulatorNode(parameter_overrides=overrides)]
+            sim = nodes[0]
+            if not args.no_spectrum:
+                from crank_sim.nodes.spectrum_node import SpectrumNode
+
+                nodes.append(SpectrumNode())
+            if args.record:
+                from crank_sim.nodes.recorder_node import RecorderNode
+
+                try:
+                    recorder = RecorderNode(bag_dir=args.record)
+                except (OSError, ValueError, RuntimeError) as exc:
+                    raise CliError(f"--record '{args.record}': {exc}") from None
+                nodes.append(recorder)
+            executor = SingleThreadedExecutor()
+            for node in nodes:
+                executor.add_node(node)
+            start = time.monotonic()
+            next_status = start
+            try:
+                while rclpy.ok():
+                    elapsed = time.monotonic() - start
+                    if args.duration is not None and elapsed >= args.duration:
+                        break
+                    executor.spin_once(timeout_sec=0.02)
+                    if time.monotonic() >= next_status:
+                        line = _status_line(sim, elapsed)
+                        print(f"\r{line}" if tty else line, end="" if tty else "\n", flush=True)
+                        next_status += STATUS_PERIOD_S if tty else 2 * STATUS_PERIOD_S
+            finally:
+                if recorder is not None:
+                    recorder.close()
+                if tty:
+                    print()
+            print(f"crank_sim run: {sim.published_blocks} blocks "
+                  f"({sim.published_blocks * sim.block_samples / sim.fs:.2f} s of samples), "
+                  f"{sim.pacer.deadline_misses} deadline misses, {sim.pacer.gaps} gaps"
+                  + (f"; bag: {recorder.bag_dir}" if recorder is not None else ""))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        if recorder is not None:
+            recorder.close()
+            print(f"crank_sim run: stopped; bag: {recorder.bag_dir}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    names = ", ".join(f"{p.name} ({p.description})" for p in PROFILES.values())
+    p = sub.add_parser(
+        "run", help="live real-time run: simulator + spectrum (+ recorder) nodes",
+        description="Run the simulator node in real time with a built-in profile. Commands on "
+                    "<ns>/cmd/speed_rpm and <ns>/cmd/load take over from the profile. "
+                    f"Profiles: {names}.")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="stop after S seconds of wall time (default: until Ctrl-C)")
+    add_model_options(p)
+    p.add_argument("--profile", choices=["none", *PROFILES], default=DEFAULT_PROFILE,
+                   help=f"command schedule (default {DEFAULT_PROFILE})")
+    p.add_argument("--record", metavar="DIR", help="record all crank topics to a bag directory")
+    p.add_argument("--no-spectrum", action="store_true", help="do not start the spectrum node")
+    p.add_argument("--ros-args", nargs=argparse.REMAINDER, default=[], dest="ros_args",
+                   help="arguments for rclpy (remaps, log level), e.g. --ros-args -r "
+                        "__ns:=/bench1")
+    p.set_defaults(func=cmd_run)

@@ -1,0 +1,55 @@
+"""ROS parameter glue: descriptors and values from the ParamSpec tables (one source of truth)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+from crank_sim.parameters import ParamSpec
+
+
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """ParameterDescriptor with the unit, meaning and allowed range of ``spec``.
+
+    Doubles are declared with ``dynamic_typing`` so that a params file may
+    write ``20000`` for ``20000.0``; the node's own validation (ParamSpec.check)
+    then enforces type and range and names both in the refusal reason.
+    """
+    unit = f" [{spec.unit}]" if spec.unit else ""
+    d = ParameterDescriptor(description=f"{spec.description}{unit}",
+                            additional_constraints=f"allowed {spec.range_text()}")
+    if spec.kind is int:
+        d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi), step=1)]
+    elif spec.kind is float:
+        d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo),
+                                                     to_value=float(spec.hi), step=0.0)]
+        d.dynamic_typing = True
+    return d
+
+
+def declare_spec(node, spec: ParamSpec) -> tuple[Any, str | None]:
+    """Declare ``spec`` on ``node``; return (valid value, error text or None).
+
+    An override (params file, ``-p``, parameter_overrides) that is out of
+    range or of the wrong type is reported and replaced by the default, so a
+    broken config never stops the node. Call before registering the node's
+    set-parameters callbacks.
+    """
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+    from rclpy.parameter import Parameter
+
+    from crank_sim.parameters import ParameterError
+
+    try:
+        value = node.declare_parameter(spec.name, spec.default, descriptor(spec)).value
+        return spec.check(value), None
+    except (InvalidParameterValueException, InvalidParameterTypeException,
+            ParameterError) as exc:
+        reason = str(exc).strip().replace("\n", " ")
+    if node.has_parameter(spec.name):
+        node.set_parameters([Parameter(spec.name, value=spec.default)])
+    else:
+        node.declare_parameter(spec.name, spec.default, descriptor(spec), ignore_override=True)
+    return spec.default, (f"parameter '{spec.name}': override refused ({reason}); "
+                          f"allowed {spec.range_text()}; using the default {spec.default!r}")

@@ -1,0 +1,371 @@
+"""``simulator_node``: the crankshaft simulation in real time on ROS 2 topics.
+
+A thin adapter over :class:`crank_sim.simulation.Simulator`. Every tick of a
+timer it asks :class:`crank_sim.realtime.SamplePacer` how many blocks are due
+on the node's clock, simulates them and publishes them (topic names and block
+layout: :mod:`crank_sim.streams`; QoS: :mod:`crank_sim.nodes.messages`).
+Commands ramp at the rate limits; bad commands and bad parameters are refused
+with a message naming the allowed range, and the last good state is kept.
+
+Timing modes (parameter ``time_scale``): 1 follows the node clock (wall time,
+or ``/clock`` with ``use_sim_time``); any other value runs on a steady timer,
+advances its own simulated clock ``time_scale`` times faster than the wall
+(0 = as fast as possible) and publishes it on ``/clock``.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Float64, Float64MultiArray, Int64
+
+from crank_sim import streams
+from crank_sim.model import assemble
+from crank_sim.nodes.messages import COMMAND_QOS, LATCHED_QOS, STREAM_QOS, block_to_msg
+from crank_sim.nodes.params import declare_spec
+from crank_sim.parameters import PARAMETERS, SPECS, ParameterError, Parameters
+from crank_sim.profiles import PROFILES
+from crank_sim.realtime import NS, SamplePacer, stream_epoch_ns
+from crank_sim.simulation import Block, Simulator
+
+NODE_NAME = "crank_sim"
+WARN_THROTTLE_S = 2.0
+#: Samples kept for the rolling RMS in the status line and diagnostics.
+RMS_WINDOW_S = 0.5
+#: Blocks per tick in the as-fast-as-possible mode (time_scale 0); < STREAM_QOS depth.
+FAST_BURST_BLOCKS = 25
+
+
+class SimulatorNode(Node):
+    """Publishes the angular and transverse displacement streams; takes commands.
+
+    Args:
+        node_name: ROS node name (the params file key is ``/**/crank_sim``).
+        **node_kwargs: passed to rclpy Node (context, namespace,
+            parameter_overrides, ...). The namespace defaults to ``/crank``.
+    """
+
+    def __init__(self, node_name: str = NODE_NAME, **node_kwargs: Any) -> None:
+        node_kwargs.setdefault("namespace", streams.DEFAULT_NAMESPACE)
+        super().__init__(node_name, **node_kwargs)
+        self._lock = threading.RLock()
+        params = self._declare_parameters()
+        if params["profile"] != "none":  # start in the profile's first operating point
+            speed, load = PROFILES[params["profile"]].command_at(0.0)
+            params = params.updated({"speed_rpm": speed, "load": load})
+        self.params = params
+        self._pending: dict[str, Any] = {}
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._accept_parameters)
+
+        self.fs = params["fs"]
+        self.block_samples = max(1, int(round(params["block_period"] * self.fs)))
+        self.time_scale = params["time_scale"]
+        self._own_clock = self.time_scale != 1.0
+        now = self.get_clock().now().nanoseconds
+        self._sim_clock_ns = now  # the published /clock when time_scale != 1
+        epoch = stream_epoch_ns(now)
+        start = int((now - epoch) * self.fs // NS)
+        self.pacer = SamplePacer(self.fs, self.block_samples, params["max_catch_up"], epoch,
+                                 start + 1)
+        self.sim = Simulator(params, start_index=start)
+        self._profile_start = self.sim.time
+        self.profile = params["profile"]
+        self.external_command = False
+        self.rejected_commands = 0
+        self.published_blocks = 0
+        self._compute_s: deque[float] = deque(maxlen=100)
+        self._wall_start, self._sim_start = time.monotonic(), self.sim.time
+        self._last_tick_wall = self._wall_start
+        self._recent: deque[Block] = deque(
+            maxlen=max(1, int(RMS_WINDOW_S * self.fs / self.block_samples)))
+        self._apply_profile()
+
+        self.pub_angular = self.create_publisher(Float64MultiArray, streams.TOPIC_ANGULAR,
+                                                 STREAM_QOS)
+        self.pub_transverse = self.create_publisher(Float64MultiArray, streams.TOPIC_TRANSVERSE,
+                                                    STREAM_QOS)
+        self.pub_speed = self.create_publisher(Float64, streams.TOPIC_SPEED, STREAM_QOS)
+        self.pub_load = self.create_publisher(Float64, streams.TOPIC_LOAD, STREAM_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, streams.TOPIC_DIAGNOSTICS, 10)
+        self.pub_epoch = self.create_publisher(Int64, streams.TOPIC_TIME_REFERENCE, LATCHED_QOS)
+        self.pub_epoch.publish(Int64(data=epoch))
+        self.pub_clock = (self.create_publisher(ClockMsg, streams.TOPIC_CLOCK, 10)
+                          if self._own_clock else None)
+        self.create_subscription(Float64, streams.TOPIC_CMD_SPEED, self._on_speed, COMMAND_QOS)
+        self.create_subscription(Float64, streams.TOPIC_CMD_LOAD, self._on_load, COMMAND_QOS)
+
+        period = params["block_period"]
+        if self._own_clock:  # paced by the wall, whatever the simulated clock does
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            tick = period / self.time_scale if self.time_scale > 0 else 1e-3
+            self.create_timer(min(tick, period), self._tick, clock=steady)
+        else:  # ticks at half the block period: a block goes out <= period/2 after it is due
+            self.create_timer(period / 2, self._tick)
+        self.create_timer(1.0 / params["status_rate"], self._publish_status)
+        self.create_timer(1.0 / params["diagnostics_rate"], self._publish_diagnostics)
+        self._started = False
+        self._restart_clock()
+        m = self.sim.model
+        self.get_logger().info(
+            f"simulating {m.ndof} DOF ({m.damper} damper, coupling "
+            f"{'on' if m.coupling else 'off'}, {m.boundary}) at {self.fs:g} Hz in blocks of "
+            f"{self.block_samples} samples; stream epoch {epoch} ns; time_scale "
+            f"{self.time_scale:g}; profile {self.profile}")
+
+    def _restart_clock(self) -> None:
+        """Put the next sample at 'now' (set-up took time; that is no lag to catch up)."""
+        now = self._clock_ns()
+        start = self.pacer.due_index(now)
+        self.sim.index, self.pacer.next_index = start, start + 1
+        self._profile_start = self._sim_start = self.sim.time
+        self._wall_start = self._last_tick_wall = time.monotonic()
+
+    def _declare_parameters(self) -> Parameters:
+        """Declare every parameter; invalid overrides fall back to defaults, loudly."""
+        values, self.parameter_state = {}, "ok"
+        for spec in PARAMETERS:
+            values[spec.name], error = declare_spec(self, spec)
+            if error:
+                self.get_logger().error(error)
+                self.parameter_state = error
+        params = Parameters(values)
+        try:
+            assemble(params)
+        except ParameterError as exc:  # e.g. K_s not positive definite in a params file
+            self.get_logger().error(f"{exc}; starting from the built-in defaults instead")
+            self.parameter_state = str(exc)
+            params = Parameters()
+            self.set_parameters([Parameter(s.name, value=s.default) for s in PARAMETERS])
+        return params
+
+    # --- main loop -------------------------------------------------------------------
+    def _tick(self) -> None:
+        with self._lock:
+            if self._pending:
+                self._reconfigure()
+            if not self._started:
+                self._started = True
+                self._restart_clock()  # the stream starts at the first tick, not at set-up
+            if self.time_scale == 0.0:  # as fast as possible, in bursts that consumers
+                # can take between ticks: well inside the publishers' history depth
+                deadline = time.perf_counter() + 0.02
+                for _ in range(FAST_BURST_BLOCKS):
+                    self._run_blocks(1)
+                    if time.perf_counter() > deadline:
+                        break
+            else:
+                if self._own_clock:
+                    wall = time.monotonic()
+                    self._sim_clock_ns += int((wall - self._last_tick_wall) * self.time_scale
+                                              * NS)
+                    self._last_tick_wall = wall
+                blocks, skipped = self.pacer.plan(self._clock_ns())
+                if skipped:
+                    self.get_logger().warning(
+                        f"fell more than max_catch_up behind the clock: {skipped / self.fs:.3f} s"
+                        f" of samples skipped after t = {self.sim.time:.6f} s (a gap in the "
+                        "stream, counted in /diagnostics)")
+                    self.sim.index = self.pacer.next_index - 1
+                self._run_blocks(blocks)
+            if self.pub_clock is not None:
+                if self.time_scale == 0.0:
+                    self._sim_clock_ns = self.pacer.epoch_ns + int(self.sim.index * NS // self.fs)
+                self.pub_clock.publish(ClockMsg(clock=_time_msg(self._sim_clock_ns)))
+
+    def _clock_ns(self) -> int:
+        """Now on the clock the stream follows (own simulated clock or the node clock)."""
+        return self._sim_clock_ns if self._own_clock else self.get_clock().now().nanoseconds
+
+    def _run_blocks(self, count: int) -> None:
+        for _ in range(count):
+            self._apply_profile()
+            start = time.perf_counter()
+            block = self.sim.advance(self.block_samples)
+            self._compute_s.append(time.perf_counter() - start)
+            self.pacer.advance(self.block_samples)
+            self._publish_block(block)
+
+    def _publish_block(self, block: Block) -> None:
+        t = block.t[:, None]
+        dofs = self.sim.model.dofs
+        for pub, cols in ((self.pub_angular, streams.angular_columns(dofs)),
+                          (self.pub_transverse, streams.transverse_columns())):
+            idx = [dofs.index(c) for c in cols[1:]]
+            pub.publish(block_to_msg(cols, np.hstack([t, block.q[:, idx]])))
+        self.published_blocks += 1
+        self._recent.append(block)
+
+    def _apply_profile(self) -> None:
+        if self.profile == "none" or self.external_command:
+            return
+        speed, load = PROFILES[self.profile].command_at(self.sim.time - self._profile_start)
+        self.sim.set_commands(speed_rpm=speed, load=load)
+
+    # --- commands ----------------------------------------------------------------------
+    def _command(self, key: str, value: float) -> None:
+        spec = SPECS[key]
+        try:
+            value = spec.check(value)
+        except ParameterError:
+            self.rejected_commands += 1
+            topic = streams.TOPIC_CMD_SPEED if key == "speed_rpm" else streams.TOPIC_CMD_LOAD
+            self.get_logger().warning(
+                f"rejected command {value!r} on {topic}: allowed {spec.range_text()}; "
+                f"keeping {self._last_command(key):g}",
+                throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        with self._lock:
+            if not self.external_command and self.profile != "none":
+                self.get_logger().info(f"command on {key}: profile '{self.profile}' handed over")
+            self.external_command = True
+            self.sim.set_commands(**{key: value})
+
+    def _last_command(self, key: str) -> float:
+        return self.sim.speed_command if key == "speed_rpm" else self.sim.load_command
+
+    def _on_speed(self, msg: Float64) -> None:
+        self._command("speed_rpm", msg.data)
+
+    def _on_load(self, msg: Float64) -> None:
+        self._command("load", msg.data)
+
+    # --- parameters --------------------------------------------------------------------
+    def _validate_parameters(self, changes: list[Parameter]) -> SetParametersResult:
+        try:
+            updates = {}
+            for p in changes:
+                spec = SPECS.get(p.name)
+                if spec is None:
+                    continue  # rclpy built-ins such as use_sim_time
+                if not spec.runtime and spec.check(p.value) != self.params[p.name]:
+                    raise ParameterError(f"parameter '{p.name}' cannot change while running "
+                                         "(restart the node with the new value)")
+                updates[p.name] = p.value
+            candidate = self.params.updated({**self._pending, **updates})
+            assemble(candidate)  # refuses non-physical combinations, naming the keys
+        except ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _accept_parameters(self, changes: list[Parameter]) -> None:
+        with self._lock:
+            for p in changes:
+                if p.name in SPECS:
+                    self._pending[p.name] = SPECS[p.name].check(p.value)
+
+    def _reconfigure(self) -> None:
+        """Apply accepted changes at a block boundary: same state, same sample clock."""
+        params = self.params.updated(self._pending)
+        commands = {k: v for k, v in self._pending.items() if k in ("speed_rpm", "load")}
+        rebuild = any(SPECS[k].group not in ("run", "node") for k in self._pending)
+        self._pending = {}
+        if rebuild:
+            self.sim.reconfigure(params)
+        else:
+            self.sim.params = params  # ramp rates, profile: no re-assembly needed
+        if commands:
+            self.sim.set_commands(**commands)
+        if params["profile"] != self.profile:
+            self.profile, self.external_command = params["profile"], False
+            self._profile_start = self.sim.time
+        self.params = params
+        self.parameter_state = "ok"
+        self.get_logger().info("parameters applied; model re-assembled, state and time kept")
+
+    # --- status ------------------------------------------------------------------------
+    def rms(self) -> dict[str, float]:
+        """RMS about the mean over the last ~0.5 s of each coordinate and of the shaft twist
+        ``phi_L - phi_P`` (key ``twist``), m or rad."""
+        with self._lock:
+            if not self._recent:
+                return {}
+            q = np.vstack([b.q for b in self._recent])
+            dofs = self.sim.model.dofs
+        out = {d: float(np.std(q[:, i])) for i, d in enumerate(dofs)}
+        out["twist"] = float(np.std(q[:, dofs.index("phi_L")] - q[:, dofs.index("phi_P")]))
+        return out
+
+    def real_time_factor(self) -> float:
+        wall = time.monotonic() - self._wall_start
+        return (self.sim.time - self._sim_start) / wall if wall > 0 else 0.0
+
+    def _publish_status(self) -> None:
+        self.pub_speed.publish(Float64(data=self.sim.speed_rpm))
+        self.pub_load.publish(Float64(data=self.sim.load))
+
+    def _publish_diagnostics(self) -> None:
+        with self._lock:
+            comp = np.array(self._compute_s) if self._compute_s else np.zeros(1)
+            block_s = self.block_samples / self.fs
+            p = self.pacer
+            values = {
+                "real_time_factor": f"{self.real_time_factor():.4f}",
+                "cpu_share_of_block": f"{comp.mean() / block_s:.4f}",
+                "block_compute_ms_mean": f"{1e3 * comp.mean():.3f}",
+                "block_compute_ms_max": f"{1e3 * comp.max():.3f}",
+                "deadline_misses": str(p.deadline_misses),
+                "gaps": str(p.gaps),
+                "gap_seconds": f"{p.gap_samples / self.fs:.6f}",
+                "lag_seconds": f"{p.lag_seconds(self._clock_ns()):.6f}",
+                "published_blocks": str(self.published_blocks),
+                "stream_epoch_ns": str(p.epoch_ns),
+                "sample_rate_hz": f"{self.fs:g}",
+                "block_samples": str(self.block_samples),
+                "speed_command_rpm": f"{self.sim.speed_command:g}",
+                "load_command": f"{self.sim.load_command:g}",
+                "speed_rpm": f"{self.sim.speed_rpm:.3f}",
+                "load": f"{self.sim.load:.4f}",
+                "profile": self.profile if not self.external_command else "commands",
+                "rejected_commands": str(self.rejected_commands),
+                "damper": self.sim.model.damper,
+                "coupling": str(self.sim.model.coupling).lower(),
+                "boundary": self.sim.model.boundary,
+                "dofs": ",".join(self.sim.model.dofs),
+                "parameter_state": self.parameter_state,
+            }
+            level = DiagnosticStatus.OK
+            message = "running"
+            if p.gaps:
+                level, message = DiagnosticStatus.WARN, f"{p.gaps} gap(s) in the sample stream"
+            elif self.parameter_state != "ok":
+                level, message = DiagnosticStatus.WARN, "a parameter was refused at start-up"
+        status = DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: simulator",
+                                  message=message, hardware_id="crank_sim",
+                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(arr)
+
+
+def _time_msg(ns: int) -> Time:
+    return Time(sec=int(ns // NS), nanosec=int(ns % NS))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``simulator_node``: spin until SIGINT/SIGTERM."""
+    try:
+        with rclpy.init(args=args):
+            node = SimulatorNode()
+            rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,208 @@
+"""simulator_node in-process (private context) and crank_sim run across processes."""
+
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64, Float64MultiArray, Int64
+
+from crank_sim import streams
+from crank_sim.nodes.messages import LATCHED_QOS, SENSOR_QOS, msg_to_block
+from crank_sim.nodes.simulator_node import SimulatorNode
+
+# The probe must see every block, also in the faster-than-real-time mode.
+PROBE_QOS = rclpy.qos.QoSProfile(depth=1000, reliability=rclpy.qos.ReliabilityPolicy.RELIABLE)
+
+ROOT = Path(__file__).resolve().parents[1]
+_domains = itertools.count(100)  # this file: domains 100-131 (others: see their docstrings)
+
+
+class Rig:
+    """A private context with the simulator node and a probe node recording the streams."""
+
+    def __init__(self, **overrides):
+        self.ctx = rclpy.context.Context()
+        rclpy.init(context=self.ctx, domain_id=next(_domains))
+        params = [Parameter(k, value=v) for k, v in overrides.items()]
+        self.node = SimulatorNode(context=self.ctx, parameter_overrides=params)
+        self.probe = rclpy.create_node("probe", context=self.ctx)
+        self.blocks = {"angular": [], "transverse": []}
+        for key, topic in (("angular", streams.TOPIC_ANGULAR),
+                           ("transverse", streams.TOPIC_TRANSVERSE)):
+            self.probe.create_subscription(
+                Float64MultiArray, f"/crank/{topic}",
+                lambda m, k=key: self.blocks[k].append(msg_to_block(m)), PROBE_QOS)
+        self.epoch = []
+        self.probe.create_subscription(Int64, "/crank/time_reference",
+                                       lambda m: self.epoch.append(m.data), LATCHED_QOS)
+        self.cmd_speed = self.probe.create_publisher(Float64, "/crank/cmd/speed_rpm", 10)
+        self.cmd_load = self.probe.create_publisher(Float64, "/crank/cmd/load", 10)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.probe)
+
+    def spin_until(self, cond, timeout=10.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+            if cond():
+                return True
+        return False
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.probe.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+@pytest.fixture
+def rig(request):
+    r = Rig(**getattr(request, "param", {}))
+    yield r
+    r.close()
+
+
+def times(blocks):
+    return np.concatenate([b[1][:, 0] for b in blocks])
+
+
+def test_block_layout_labels_and_time_reference(rig):
+    assert rig.spin_until(lambda: len(rig.blocks["transverse"]) >= 3 and rig.epoch)
+    cols, block = rig.blocks["angular"][0]
+    assert cols == ("t", "phi_L", "phi_P", "phi_TVD") and block.shape == (200, 4)
+    cols, block = rig.blocks["transverse"][0]
+    assert cols == ("t", "u_n1", "u_n2", "u_t1", "u_t2") and block.shape == (200, 5)
+    epoch = rig.epoch[0]
+    assert epoch % 1_000_000_000 == 0  # whole seconds on the node clock
+    t_abs = epoch * 1e-9 + block[0, 0]
+    assert abs(t_abs - time.time()) < 5.0  # absolute time is recoverable
+    # std_msgs conventions, checked on a raw message
+    raw = []
+    sub = rig.probe.create_subscription(Float64MultiArray, "/crank/angular_displacement",
+                                        raw.append, SENSOR_QOS)
+    assert rig.spin_until(lambda: raw)
+    dims = raw[0].layout.dim
+    assert [d.label for d in dims] == ["sample", "t,phi_L,phi_P,phi_TVD"]
+    assert [(d.size, d.stride) for d in dims] == [(200, 800), (4, 4)]
+    assert raw[0].layout.data_offset == 0 and len(raw[0].data) == 800
+    rig.probe.destroy_subscription(sub)
+
+
+@pytest.mark.parametrize("rig", [{"time_scale": 10.0}], indirect=True)
+def test_sample_time_is_continuous_over_200_blocks(rig):
+    assert rig.spin_until(lambda: len(rig.blocks["angular"]) >= 200, timeout=60)
+    for key in ("angular", "transverse"):
+        t = times(rig.blocks[key][:200])
+        n = np.rint(t * 20000.0)
+        assert np.all(np.diff(n) == 1), key  # every block one sample after the last
+        np.testing.assert_allclose(t, n / 20000.0, rtol=0, atol=1e-9)
+    # both streams carry the same sample grid (their first received block may differ)
+    ta, tt = times(rig.blocks["angular"][:200]), times(rig.blocks["transverse"][:200])
+    assert len(np.intersect1d(ta, tt)) >= 190 * 200
+
+
+def test_speed_command_ramps_and_takes_effect_within_one_block(rig):
+    assert rig.spin_until(lambda: len(rig.blocks["angular"]) >= 2)
+    node = rig.node
+    assert node.sim.speed_rpm == pytest.approx(1000.0)
+    rig.cmd_speed.publish(Float64(data=3000.0))
+    assert rig.spin_until(lambda: node.sim.speed_command == 3000.0)
+    published = node.published_blocks
+    assert rig.spin_until(lambda: node.published_blocks > published)
+    rate = node.params["max_speed_rate"]  # rpm/s
+    blocks_since = node.published_blocks - published
+    # rising after one block, and never faster than the rate limit
+    assert node.sim.speed_rpm > 1000.0
+    assert node.sim.speed_rpm <= 1000.0 + rate * 0.01 * blocks_since + 1e-6
+    assert rig.spin_until(lambda: node.sim.speed_rpm >= 1100.0, timeout=5)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -100.0, 1e6])
+def test_bad_speed_commands_are_rejected_and_node_keeps_publishing(rig, bad):
+    assert rig.spin_until(lambda: len(rig.blocks["angular"]) >= 1)
+    node = rig.node
+    rig.cmd_speed.publish(Float64(data=bad))
+    rig.cmd_load.publish(Float64(data=bad if bad != -100.0 else 2.0))
+    assert rig.spin_until(lambda: node.rejected_commands >= 2)
+    assert node.sim.speed_command == 1000.0 and node.sim.load_command == 0.0
+    count = len(rig.blocks["angular"])
+    assert rig.spin_until(lambda: len(rig.blocks["angular"]) >= count + 5)
+    rig.cmd_load.publish(Float64(data=0.5))  # a good command after bad ones still works
+    assert rig.spin_until(lambda: node.sim.load_command == 0.5)
+
+
+def test_invalid_parameters_refused_with_reason(rig):
+    node = rig.node
+    res = node.set_parameters([Parameter("k_thth", value=-1.0)])[0]
+    assert not res.successful and "k_thth" in res.reason
+    res = node.set_parameters([Parameter("damper", value="magic")])[0]
+    assert not res.successful and "none, rubber, wideband, viscous" in res.reason
+    res = node.set_parameters([Parameter("k_nn12", value=9e8)])[0]
+    assert not res.successful and "positive definite" in res.reason
+    res = node.set_parameters([Parameter("fs", value=10000.0)])[0]
+    assert not res.successful and "cannot change while running" in res.reason
+    res = node.set_parameters([Parameter("c_TVD", value="soft")])[0]
+    assert not res.successful and "c_TVD" in res.reason
+    assert node.get_parameter("k_thth").value == 1.2e5  # last good value kept
+
+
+def test_runtime_damper_change_keeps_time_continuous(rig):
+    assert rig.spin_until(lambda: len(rig.blocks["angular"]) >= 5)
+    node = rig.node
+    assert node.set_parameters([Parameter("damper", value="none")])[0].successful
+    assert rig.spin_until(lambda: any(len(c) == 3 for c, _ in rig.blocks["angular"][-3:]))
+    assert node.set_parameters([Parameter("damper", value="wideband"),
+                                Parameter("c_TVD", value=2.0)])[0].successful
+    assert rig.spin_until(lambda: rig.blocks["angular"][-1][0][-1] == "phi_TVD2")
+    blocks = rig.blocks["transverse"]
+    n = np.rint(times(blocks) * 20000.0)
+    assert np.all(np.diff(n) == 1)
+    # the state is continuous too: no jump in phi_P across the switches
+    phi_p = np.concatenate([b[:, 2] for _, b in rig.blocks["angular"]])
+    assert np.abs(np.diff(phi_p)).max() < 20 * np.median(np.abs(np.diff(phi_p))) + 1e-9
+
+
+@pytest.mark.parametrize("rig", [{"k_thth": -5.0, "load": 3.0}], indirect=True)
+def test_bad_overrides_at_start_fall_back_to_defaults(rig):
+    assert rig.node.get_parameter("k_thth").value == 1.2e5
+    assert rig.node.get_parameter("load").value == 0.0
+    assert "k_thth" in rig.node.parameter_state or "load" in rig.node.parameter_state
+    assert rig.spin_until(lambda: len(rig.blocks["angular"]) >= 1)
+
+
+def test_crank_sim_run_cross_process_streams_and_sigint(tmp_path):
+    env = dict(os.environ, ROS_DOMAIN_ID="131", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "crank_sim", "run", "--no-spectrum"],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=131)
+    try:
+        node = rclpy.create_node("listener", context=ctx)
+        got = {"a": 0, "t": 0}
+        node.create_subscription(Float64MultiArray, "/crank/angular_displacement",
+                                 lambda m: got.__setitem__("a", got["a"] + 1), SENSOR_QOS)
+        node.create_subscription(Float64MultiArray, "/crank/transverse_displacement",
+                                 lambda m: got.__setitem__("t", got["t"] + 1), SENSOR_QOS)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        end = time.monotonic() + 30
+        while time.monotonic() < end and min(got.values()) < 20:
+            ex.spin_once(timeout_sec=0.05)
+        assert min(got.values()) >= 20, got
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=20)
+        rclpy.try_shutdown(context=ctx)
+    assert proc.returncode == 0, out
