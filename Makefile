@@ -3,6 +3,7 @@
 #   make test   set up .venv, then the pytest suite
 #   make lint   ruff check .
 #   make bench  run every bench/*.py with the venv python
+#   make docs   regenerate the README parameter tables
 #   make clean  remove the venv and build/test caches
 
 PYTHON ?= python3
@@ -18,7 +19,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 # as on a colcon install: get_package_share_directory("crank_sim") -> .venv/share/crank_sim.
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 
-.PHONY: all setup run test lint bench clean
+.PHONY: all setup run test lint bench docs clean
 .DEFAULT_GOAL := test
 
 all: test
@@ -52,6 +53,10 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+
+# Regenerate the parameter tables in README.md from crank_sim/parameters.py.
+docs: $(STAMP)
+	$(VPY) tools/update_readme.py
 
 bench: $(STAMP)
 	@set -e; found=0; for f in bench/*.py; do \

@@ -167,7 +167,42 @@ def _bag_writer_available() -> bool:
     return True
 
 
+# --- params ------------------------------------------------------------------------------
+def parameter_table(specs, markdown: bool = True) -> str:
+    """The parameter table (name, unit, default, allowed, runtime, description)."""
+    rows = [(f"`{s.name}`" if markdown else s.name, s.unit or "-", repr(s.default)
+             if isinstance(s.default, str) else f"{s.default:g}" if not isinstance(
+                 s.default, bool) else str(s.default).lower(), s.range_text(),
+             "yes" if s.runtime else "no", s.description) for s in specs]
+    head = ("name", "unit", "default", "allowed", "runtime", "description")
+    if markdown:
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        lines += ["| " + " | ".join(r) + " |" for r in rows]
+        return "\n".join(lines)
+    return "\n".join("  ".join(r) for r in [head, *rows])
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    if args.node == "spectrum":
+        from crank_sim.spectrum_params import SPECTRUM_PARAMETERS as table
+    else:
+        from crank_sim.parameters import PARAMETERS as table
+
+    specs = [s for s in table if args.group in (None, s.group)]
+    print(parameter_table(specs, markdown=args.markdown))
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("params", help="list every parameter with unit, default and range",
+                       description="The parameter table shared by the CLI, YAML and ROS node.")
+    p.add_argument("--markdown", action="store_true", help="as a Markdown table")
+    p.add_argument("--node", choices=("simulator", "spectrum"), default="simulator",
+                   help="whose parameters (default: simulator, also used by the CLI)")
+    p.add_argument("--group", help="only one group (model, damper, damping, boundary, engine, "
+                                   "fault, sensor, run, node)")
+    p.set_defaults(func=cmd_params)
+
     p = sub.add_parser("modes", help="natural frequencies, damping ratios and mode shapes",
                        description="Modal analysis of the assembled model.")
     add_model_options(p)
