@@ -477,3 +477,17 @@ def _iter_ok(reader: NonSeekingReader):
         yield from reader.iter_messages(log_time_order=False)
     except Exception:
         return
+
+
+def test_batch_qos_matches_live_profiles(tmp_path: Path) -> None:
+    from crank_sim.nodes.messages import LATCHED_QOS, STREAM_QOS
+
+    bag = write_result_bag(fake_result(0.1), tmp_path / "q")
+    topics = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"][0]
+              for t in read_metadata(bag)["topics_with_message_count"]}
+    for name, live in ((ANG, STREAM_QOS), ("/crank/load", STREAM_QOS),
+                       ("/crank/time_reference", LATCHED_QOS)):
+        q = topics[name]
+        assert q["depth"] == live.depth
+        assert q["reliability"] == live.reliability.name.lower()
+        assert q["durability"] == live.durability.name.lower()

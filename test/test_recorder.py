@@ -270,10 +270,10 @@ def _env(domain: int) -> dict[str, str]:
     return env
 
 
-def _start_recorder(bag: Path, domain: int) -> subprocess.Popen:
+def _start_recorder(bag: Path, domain: int, flush_period: float = 0.1) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "crank_sim.nodes.recorder_node", "--ros-args",
            "-r", "__ns:=/crank", "-p", f"bag_dir:={bag}", "-p", "discovery_period:=0.2",
-           "-p", "flush_period:=0.1"]
+           "-p", f"flush_period:={flush_period}"]
     return subprocess.Popen(cmd, env=_env(domain), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
 
@@ -328,7 +328,8 @@ def test_signal_finishes_bag_without_loss(sim_on_domain, sig, tmp_path: Path) ->
 def test_sigkill_then_recover(sim_on_domain, tmp_path: Path) -> None:
     sim, ex = sim_on_domain
     bag = tmp_path / "killed"
-    proc = _start_recorder(bag, 143)
+    # At most flush_period (+ one 20 ms timer tick) of data is at risk: ~2 % of this run.
+    proc = _start_recorder(bag, 143, flush_period=0.05)
     try:
         assert spin_until(ex, sim.matched, 10.0), "recorder did not subscribe"
         _publish_paced(ex, sim, 4.0)

@@ -18,8 +18,18 @@ import numpy as np
 
 from crank_sim import streams
 from crank_sim.bag.cdr import Codec, get_codec
-from crank_sim.bag.metadata import LATCHED_QOS, STREAM_QOS
+from crank_sim.bag.metadata import LATCHED_QOS, STREAM_QOS, qos_from_rclpy
 from crank_sim.bag.writer import BagWriter, Opener, StorageOptions
+
+
+def offered_qos() -> tuple[dict[str, Any], dict[str, Any]]:
+    """(stream, latched) QoS records: the live nodes' profiles when rclpy is present."""
+    try:
+        from crank_sim.nodes.messages import LATCHED_QOS as latched
+        from crank_sim.nodes.messages import STREAM_QOS as stream
+    except ImportError:
+        return STREAM_QOS, LATCHED_QOS
+    return qos_from_rclpy(stream), qos_from_rclpy(latched)
 
 
 def _topic(namespace: str, name: str) -> str:
@@ -92,11 +102,12 @@ def write_result_bag(
     bag = BagWriter(out_path, options, custom_data=custom, opener=opener)
     try:
         ft = streams.TYPE_FLOAT64_MULTI_ARRAY
-        bag.add_topic(topics["ref"], streams.TYPE_INT64, offered_qos_profiles=[LATCHED_QOS])
-        bag.add_topic(topics["ang"], ft, offered_qos_profiles=[STREAM_QOS])
-        bag.add_topic(topics["tr"], ft, offered_qos_profiles=[STREAM_QOS])
-        bag.add_topic(topics["rpm"], streams.TYPE_FLOAT64, offered_qos_profiles=[STREAM_QOS])
-        bag.add_topic(topics["load"], streams.TYPE_FLOAT64, offered_qos_profiles=[STREAM_QOS])
+        sq, lq = offered_qos()
+        bag.add_topic(topics["ref"], streams.TYPE_INT64, offered_qos_profiles=[lq])
+        bag.add_topic(topics["ang"], ft, offered_qos_profiles=[sq])
+        bag.add_topic(topics["tr"], ft, offered_qos_profiles=[sq])
+        bag.add_topic(topics["rpm"], streams.TYPE_FLOAT64, offered_qos_profiles=[sq])
+        bag.add_topic(topics["load"], streams.TYPE_FLOAT64, offered_qos_profiles=[sq])
 
         t0 = stamp(t[0])
         bag.write(topics["ref"], codec.encode_int64(epoch_ns), t0, t0)

@@ -56,8 +56,9 @@ def qos_profile(
     }
 
 
-#: What the live nodes offer (crank_sim.nodes.messages.STREAM_QOS / LATCHED_QOS).
-STREAM_QOS = qos_profile("reliable", "volatile", "keep_last", 10)
+#: What the live nodes offer (crank_sim.nodes.messages.STREAM_QOS / LATCHED_QOS); batch bags
+#: take the live profiles themselves when rclpy imports, these copies otherwise.
+STREAM_QOS = qos_profile("reliable", "volatile", "keep_last", 100)
 LATCHED_QOS = qos_profile("reliable", "transient_local", "keep_last", 1)
 
 
