@@ -491,3 +491,16 @@ def test_batch_qos_matches_live_profiles(tmp_path: Path) -> None:
         assert q["depth"] == live.depth
         assert q["reliability"] == live.reliability.name.lower()
         assert q["durability"] == live.durability.name.lower()
+
+
+def test_split_file_cannot_be_created(tmp_path: Path) -> None:
+    def opener(path: Path):
+        if path.name.endswith("_1.mcap"):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return open(path, "xb")  # noqa: SIM115
+
+    with pytest.raises(BagWriteError, match="No space left"):
+        write_result_bag(fake_result(2.0), tmp_path / "sp", opener=opener,
+                         options=StorageOptions(max_file_duration=0.5))
+    got = read_all_rosbags(tmp_path / "sp")  # the finished first file stays a valid bag
+    assert 0 < len(got[ANG]) < 100

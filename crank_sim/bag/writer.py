@@ -438,7 +438,15 @@ class BagWriter:
             self._guard(f.writer.flush)
             self._commit_pending(f)
         self._guard(lambda: self._finish_file(f))
-        self._open_file()
+        self._file = None
+        try:
+            self._open_file()
+        except BagWriteError:
+            raise
+        except BagError as exc:  # e.g. the next file cannot be created
+            self._error = BagWriteError(f"{exc}; the finished files stay readable")
+            self._abandon()
+            raise self._error from exc
         self._write_metadata(force=True)
 
     def _commit_pending(self, f: _File) -> None:
