@@ -26,7 +26,6 @@ from std_msgs.msg import Float64, Float64MultiArray, String  # noqa: E402
 
 from crank_sim.nodes.messages import STREAM_QOS, block_to_msg  # noqa: E402
 from crank_sim.nodes.spectrum_node import PEAKS_SCHEMA, SpectrumNode, msg_to_table  # noqa: E402
-from crank_sim.parameters import ParameterError  # noqa: E402
 from crank_sim.streams import (  # noqa: E402
     TOPIC_ANGULAR,
     TOPIC_ORDERS_ANGULAR,
@@ -312,28 +311,34 @@ def test_parameters_descriptors_and_validation(rig_factory):
     assert table.shape == (2049, 3)
 
 
-def test_bad_override_raises_naming_key():
+def test_bad_override_falls_back_to_default_naming_key():
     ctx = Context()
     rclpy.init(context=ctx, domain_id=176)
     try:
-        with pytest.raises(ParameterError, match="length"):
-            SpectrumNode(context=ctx, parameter_overrides=[Parameter("length", value=10)])
-        with pytest.raises(ParameterError, match="max_order"):
-            SpectrumNode(
-                context=ctx,
-                parameter_overrides=[Parameter("samples_per_rev", value=16)],
-            )
+        node = SpectrumNode(context=ctx, parameter_overrides=[Parameter("length", value=10)])
+        assert node.get_parameter("length").value == 8192  # the default, not the bad 10
+        node.destroy_node()
+        # an inconsistent combination falls back to every default
+        node = SpectrumNode(context=ctx,
+                            parameter_overrides=[Parameter("samples_per_rev", value=16)])
+        assert node.get_parameter("samples_per_rev").value != 16
+        node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
 
 
-def test_console_main_exit_codes():
+def test_console_main_bad_override_and_sigint():
     env = dict(os.environ, ROS_DOMAIN_ID="177", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     cmd = [sys.executable, "-m", "crank_sim.nodes.spectrum_node", "--ros-args"]
-    bad = subprocess.run(
-        cmd + ["-p", "length:=10"], env=env, capture_output=True, text=True, timeout=30
-    )
-    assert bad.returncode == 2 and "parameter 'length'" in bad.stderr and "[64, " in bad.stderr
+    proc = subprocess.Popen(cmd + ["-p", "length:=10"], env=env, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        line = proc.stderr.readline()  # the error names the key and the range
+        assert "parameter 'length'" in line and "[64, " in line, line
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        proc.kill()
     proc = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stderr.readline()  # the startup log line: the node is up

@@ -53,24 +53,16 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
-from rclpy.exceptions import (
-    InvalidParameterTypeException,
-    InvalidParameterValueException,
-)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from crank_sim.nodes.messages import SENSOR_QOS, STREAM_QOS, block_to_msg, msg_to_block
+from crank_sim.nodes.params import declare_spec
 from crank_sim.orders import SpeedTrack, StreamAnalyzer
-from crank_sim.parameters import ParameterError, ParamSpec
+from crank_sim.parameters import ParameterError
 from crank_sim.spectrum_params import (
     NODE_NAME,
     SPECTRUM_PARAMETERS,
@@ -105,26 +97,6 @@ _EPOCH_JUMP_S = 1.0
 WARN_THROTTLE_S = 5.0
 
 
-def descriptor(spec: ParamSpec) -> ParameterDescriptor:
-    """ParameterDescriptor with the unit, meaning and allowed range of ``spec``.
-
-    Doubles use ``dynamic_typing`` so that ``3000`` is accepted for ``3000.0``;
-    ParamSpec.check then enforces type and range (at declare time and on set).
-    """
-    unit = f" [{spec.unit}]" if spec.unit else ""
-    d = ParameterDescriptor(
-        description=f"{spec.description}{unit}", additional_constraints=spec.range_text()
-    )
-    if spec.kind is int:
-        d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi), step=1)]
-    elif spec.kind is float:
-        d.floating_point_range = [
-            FloatingPointRange(from_value=float(spec.lo), to_value=float(spec.hi), step=0.0)
-        ]
-        d.dynamic_typing = True
-    return d
-
-
 def msg_to_table(msg: Float64MultiArray) -> tuple[tuple[str, ...], np.ndarray]:
     """Unpack a spectrum/orders message (first column ``f_hz`` or ``order``) like a block.
 
@@ -146,27 +118,25 @@ class SpectrumNode(Node):
     """Spectrum node; ``SpectrumNode(**node_kwargs)`` accepts rclpy Node kwargs.
 
     E.g. ``context``, ``namespace`` (default ``/crank``), ``parameter_overrides``.
-    Raises ParameterError (naming the key) for an invalid override.
+    An invalid override is logged (naming the key and range) and replaced by the
+    default, as in the simulator node.
     """
 
     def __init__(self, node_name: str = NODE_NAME, **node_kwargs: Any) -> None:
         node_kwargs.setdefault("namespace", DEFAULT_NAMESPACE)
         super().__init__(node_name, **node_kwargs)
+        self._values: dict[str, Any] = {}
+        for spec in SPECTRUM_PARAMETERS:  # a bad override is logged and the default used
+            self._values[spec.name], error = declare_spec(self, spec)
+            if error:
+                self.get_logger().error(error)
         try:
-            self._values: dict[str, Any] = {}
-            for spec in SPECTRUM_PARAMETERS:
-                try:
-                    value = self.declare_parameter(spec.name, spec.default, descriptor(spec)).value
-                except (InvalidParameterValueException, InvalidParameterTypeException):
-                    raise ParameterError(
-                        f"parameter '{spec.name}': invalid override; allowed "
-                        f"{spec.range_text()} ({spec.kind.__name__})"
-                    ) from None
-                self._values[spec.name] = spec.check(value)
             self._settings = build_settings(self._values)
-        except ParameterError:
-            self.destroy_node()
-            raise
+        except ParameterError as exc:  # an inconsistent combination: all defaults
+            self.get_logger().error(f"{exc}; using the default spectrum settings")
+            self._values = {spec.name: spec.default for spec in SPECTRUM_PARAMETERS}
+            self.set_parameters([Parameter(k, value=v) for k, v in self._values.items()])
+            self._settings = build_settings(self._values)
         self._speed = SpeedTrack(self._values["fallback_rpm"], self._values["speed_timeout"])
         #: stream key -> analyzer (made for the first block of a column set; see flush()).
         self.analyzers: dict[str, StreamAnalyzer] = {}
