@@ -154,3 +154,25 @@ def test_uncoupled_model_separates_transverse_from_torsion():
     tors = [i for i in range(m.ndof) if i not in trans]
     for mat in (m.M, m.C, m.K):
         assert np.abs(mat[np.ix_(trans, tors)]).max() == 0.0
+
+
+def test_den_hartog_on_the_assembled_rubber_damper():
+    """The same optimum through assemble(): pulley station on k_thth, flywheel end pinned."""
+    base = P.updated({"coupling": False, "zeta_s": 0.0, "I_kL": 10.0, "k_d": 1e9, "c_d": 0.0,
+                      "damper": "rubber"})
+    jp, k, jd = base["I_kP"], base["k_thth"], base["I_TVD"]
+    mu = jd / jp
+    wn = np.sqrt(k / jp)
+
+    def peak(f_ratio, zeta):
+        p = base.updated({"k_TVD": jd * (f_ratio * wn) ** 2, "c_TVD": 2 * zeta * jd * wn})
+        m = assemble(p)
+        iP = m.index("phi_P")
+        w = np.linspace(0.5, 1.5, 3001) * wn
+        return np.abs(frequency_response(m.M, m.C, m.K, w / (2 * np.pi), iP, iP)).max() * k
+
+    f_opt, z_opt = 1 / (1 + mu), np.sqrt(3 * mu / (8 * (1 + mu) ** 3))
+    best = peak(f_opt, z_opt)
+    assert best == pytest.approx(np.sqrt(1 + 2 / mu), rel=0.03)
+    assert min(peak(f_opt * 1.04, z_opt), peak(f_opt * 0.96, z_opt),
+               peak(f_opt, 1.4 * z_opt), peak(f_opt, 0.7 * z_opt)) > best
