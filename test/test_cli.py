@@ -105,6 +105,7 @@ def test_simulate_csv_and_sweep_and_json(tmp_path, capsys):
     (["simulate", "--duration", "1", "--load", "1.5", "--out", "x.npz"], "load"),
     (["simulate", "--duration", "0.01", "--out", "/nonexistent/dir/x.npz"], "does not exist"),
     (["simulate", "--out", "x.npz"], "--duration"),
+    (["simulate", "--duration", "0.01", "--out", "test"], "not empty"),
 ])
 def test_cli_errors_are_one_line_with_exit_2(args, expected):
     res = run_cli(*args)

@@ -139,9 +139,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         elif suffix == ".csv":
             write_csv(out, result)
         else:
-            from crank_sim.bag import write_result_bag
+            from crank_sim.bag import BagError, write_result_bag
 
-            write_result_bag(result, out)
+            try:
+                write_result_bag(result, out)
+            except BagError as exc:  # existing non-empty bag, disk full, ...
+                raise CliError(f"--out '{out}': {exc}") from None
     except OSError as exc:
         raise CliError(f"--out '{out}': cannot write ({exc.strerror or exc})") from None
     summary = {

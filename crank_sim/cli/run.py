@@ -49,9 +49,11 @@ def cmd_run(args: argparse.Namespace) -> int:
             if args.record:
                 from crank_sim.nodes.recorder_node import RecorderNode
 
+                from crank_sim.bag import BagError
+
                 try:
                     recorder = RecorderNode(bag_dir=args.record)
-                except (OSError, ValueError, RuntimeError) as exc:
+                except (BagError, OSError) as exc:
                     raise CliError(f"--record '{args.record}': {exc}") from None
                 nodes.append(recorder)
             executor = SingleThreadedExecutor()

@@ -143,7 +143,7 @@ class RecorderNode(Node):
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
         """Finish the bag (idempotent). Safe after shutdown: it does not publish."""
-        if self._closed:
+        if getattr(self, "_closed", True):  # closed, or the constructor never opened a bag
             return
         self._closed = True
         for t in self._timers:
