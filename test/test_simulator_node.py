@@ -206,3 +206,48 @@ def test_crank_sim_run_cross_process_streams_and_sigint(tmp_path):
         out, _ = proc.communicate(timeout=20)
         rclpy.try_shutdown(context=ctx)
     assert proc.returncode == 0, out
+
+
+@pytest.mark.parametrize("rig", [{"time_scale": 5.0}], indirect=True)
+def test_faster_than_real_time_publishes_clock(rig):
+    from rosgraph_msgs.msg import Clock
+
+    clock = []
+    rig.probe.create_subscription(Clock, "/clock", lambda m: clock.append(
+        m.clock.sec + 1e-9 * m.clock.nanosec), 10)
+    assert rig.spin_until(lambda: len(clock) > 5)
+    wall0, sim0 = time.monotonic(), clock[-1]
+    rig.spin_until(lambda: False, timeout=1.0)
+    rate = (clock[-1] - sim0) / (time.monotonic() - wall0)
+    assert 3.0 < rate < 6.0  # about 5 simulated seconds per wall second
+    # the streams follow that clock: last sample time matches /clock
+    last_t = rig.blocks["angular"][-1][1][-1, 0] + rig.epoch[0] * 1e-9
+    assert abs(last_t - clock[-1]) < 0.05
+
+
+@pytest.mark.parametrize("rig", [{"use_sim_time": True}], indirect=True)
+def test_use_sim_time_follows_an_external_clock(rig):
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+
+    pub = rig.probe.create_publisher(Clock, "/clock", 10)
+    t0 = 1_000_000  # s, an arbitrary simulated epoch
+
+    def tick(k):
+        pub.publish(Clock(clock=Time(sec=t0 + k // 100, nanosec=(k % 100) * 10_000_000)))
+
+    k = 0
+    end = time.monotonic() + 20
+    while time.monotonic() < end and len(rig.blocks["angular"]) < 30:
+        tick(k)
+        k += 1
+        for _ in range(6):  # let every node's callbacks run between clock ticks
+            rig.executor.spin_once(timeout_sec=0.001)
+    assert len(rig.blocks["angular"]) >= 30
+    t = times(rig.blocks["angular"])
+    n = np.rint(t * 20000.0)
+    assert np.all(np.diff(n) == 1)
+    # sample times are on the simulated clock, not the wall clock
+    epoch_s = rig.epoch[-1] * 1e-9
+    assert epoch_s == rig.node.pacer.epoch_ns * 1e-9 and abs(epoch_s - t0) <= 1
+    assert abs(epoch_s + t[-1] - (t0 + k / 100)) < 0.1

@@ -128,8 +128,16 @@ class SimulatorNode(Node):
             f"{self.time_scale:g}; profile {self.profile}")
 
     def _restart_clock(self) -> None:
-        """Put the next sample at 'now' (set-up took time; that is no lag to catch up)."""
+        """Put the next sample at 'now' (set-up took time; that is no lag to catch up).
+
+        Before the first block the epoch may still move (with use_sim_time the
+        clock reads 0 until /clock arrives); the latched time reference follows.
+        """
         now = self._clock_ns()
+        epoch = stream_epoch_ns(now)
+        if epoch != self.pacer.epoch_ns and self.published_blocks == 0:
+            self.pacer.epoch_ns = epoch
+            self.pub_epoch.publish(Int64(data=epoch))
         start = self.pacer.due_index(now)
         self.sim.index, self.pacer.next_index = start, start + 1
         self._profile_start = self._sim_start = self.sim.time
