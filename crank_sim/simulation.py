@@ -265,7 +265,7 @@ class SimulationResult:
 
 def simulate(
     params: Parameters, duration: float, *, sweep: tuple[float, float] | None = None,
-    block_samples: int = 8192, progress=None, cylinder_scale: tuple[float, float] = (1.0, 1.0),
+    block_samples: int = 4096, progress=None, cylinder_scale: tuple[float, float] = (1.0, 1.0),
 ) -> SimulationResult:
     """Run faster than real time for ``duration`` s.
 
