@@ -1,0 +1,416 @@
+"""Benchmark SimulatorNode in real time: CPU use, block period jitter, command latency (issue 3).
+
+The node runs in this process with default parameters (fs 20 kHz, 10 ms blocks of 200
+samples, time_scale 1) on a private rclpy Context and a SingleThreadedExecutor (ROS
+domain 162 unless --domain, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST). A helper
+subprocess (this file with --helper) subscribes to /crank/angular_displacement with
+sensor-data QoS and records the CLOCK_MONOTONIC receive time of every block; it also
+publishes the speed command steps (1000 -> 2000 -> 1000 rpm ..., every 2 s) on
+/crank/cmd/speed_rpm. Both processes stamp with time.monotonic_ns() (one clock for the
+whole machine), so times can be subtracted across processes.
+
+Measured over a window of --seconds (15; 5 with --quick) after discovery:
+  CPU     process CPU time of this process (all threads: executor, DDS) / wall time,
+          split into Simulator.advance and block publishing (thread CPU time in wrappers)
+          and the rest (executor, timers, status and diagnostics, DDS threads).
+  period  intervals between consecutive blocks (by sample index) at the subscriber;
+          jitter = |interval - 10 ms|. Lost blocks (best effort) are counted, not
+          counted as intervals. The same at the node (stamped just before publish).
+  latency per speed step: helper publishes the command (t0) -> the node's
+          Simulator.set_commands is called (t1, wrapper) -> the first block published after
+          t1 (t2, wrapper on _publish_block; checked to reflect the change: its rpm column
+          leaves the old speed) -> that block arrives at the helper (t3). Total = t3 - t0.
+          /crank/speed_rpm (20 Hz) is not used: it is too coarse for this.
+
+Targets (issue 3): CPU <= 5 % of one core, p99 period jitter <= 2 ms.
+
+Usage: python bench/bench_simulator_node.py [--quick] [--seconds S] [--domain N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import select
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+DOMAIN = 162
+STEP_EVERY_S = 2.0
+STEPS_RPM = (2000.0, 1000.0)
+TARGET_CPU = 0.05
+TARGET_JITTER_P99_S = 0.002
+
+
+# --- helper subprocess: subscriber + command publisher ---------------------------------
+def helper(domain: int) -> int:
+    """Record block receive times; publish the planned steps; print JSON at the end."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from std_msgs.msg import Float64, Float64MultiArray
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("bench_probe", context=ctx)
+    recv: list[tuple[int, int, float]] = []  # (monotonic ns, wall ns, t of first sample)
+
+    def on_block(msg: Float64MultiArray) -> None:
+        recv.append((time.monotonic_ns(), time.time_ns(), float(msg.data[0])))
+
+    node.create_subscription(Float64MultiArray, "/crank/angular_displacement", on_block,
+                             qos_profile_sensor_data)
+    pub = node.create_publisher(Float64, "/crank/cmd/speed_rpm",
+                                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    plan: dict = {}
+    reader = threading.Thread(target=lambda: plan.update(json.loads(sys.stdin.readline())),
+                              daemon=True)
+    reader.start()
+    ready, sent = False, []
+    give_up = time.monotonic() + 60.0
+    try:
+        while True:
+            now = time.monotonic()
+            if not plan and now > give_up:
+                print(json.dumps({"error": "no plan from the parent"}), flush=True)
+                return 1
+            if not ready and recv and pub.get_subscription_count() > 0:
+                ready = True
+                print("ready", flush=True)
+            timeout = 0.05
+            if plan:
+                steps = plan["steps"]
+                if len(sent) < len(steps) and now >= steps[len(sent)][0]:
+                    t_pub = time.monotonic_ns()
+                    pub.publish(Float64(data=float(steps[len(sent)][1])))
+                    sent.append(t_pub)
+                    continue
+                if now >= plan["end"]:
+                    break
+                nxt = steps[len(sent)][0] if len(sent) < len(steps) else plan["end"]
+                timeout = min(timeout, max(0.0, nxt - now))
+            ex.spin_once(timeout_sec=timeout)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    start_ns, end_ns = int(plan["start"] * 1e9), int(plan["end"] * 1e9)
+    win = [r for r in recv if start_ns <= r[0] <= end_ns]
+    mono = np.array([r[0] for r in win], dtype=np.int64)
+    t0 = np.array([r[2] for r in win])
+    stats = period_stats(mono, t0, plan["fs"], plan["block_samples"])
+    print(json.dumps({"stats": stats, "cmd_pub_ns": sent,
+                      "recv": [[r[0], r[1], r[2]] for r in recv]}), flush=True)
+    return 0
+
+
+def sleeper(start: float, end: float, period: float = 0.005) -> int:
+    """OS scheduling floor: wake-up lateness of a plain time.sleep loop (no rclpy, no numpy)."""
+    late = []
+    while (now := time.monotonic()) < end:
+        time.sleep(period)
+        woke = time.monotonic()
+        if woke >= start:
+            late.append(woke - now - period)
+    late.sort()
+
+    def q(p: float) -> float:
+        return 1e3 * late[min(len(late) - 1, int(p * len(late)))] if late else float("nan")
+
+    print(json.dumps({"wakeups": len(late), "late_ms": {"p50": q(0.5), "p99": q(0.99),
+                                                        "max": q(1.0)},
+                      "over_2ms": sum(x > 0.002 for x in late)}), flush=True)
+    return 0
+
+
+def cpu_jiffies() -> tuple[int, int]:
+    """(busy, total) jiffies of all CPUs from /proc/stat (busy: all but idle and iowait)."""
+    with open("/proc/stat") as f:
+        vals = [int(v) for v in f.readline().split()[1:]]
+    total = sum(vals[:8])
+    return total - vals[3] - vals[4], total
+
+
+def period_stats(stamps_ns: np.ndarray, t0: np.ndarray, fs: float, block: int) -> dict:
+    """Intervals between consecutive blocks (by first-sample index), jitter |dt - period|."""
+    period = block / fs
+    idx = np.round(np.asarray(t0) * fs).astype(np.int64)
+    out = {"blocks": int(len(idx)), "lost": 0, "out_of_order": 0}
+    if len(idx) < 3:
+        return out
+    step = np.diff(idx)
+    out["lost"] = int(np.sum(np.maximum(step // block - 1, 0)))
+    out["out_of_order"] = int(np.sum(step <= 0))
+    dt = np.diff(stamps_ns)[step == block] / 1e9
+    jit = np.abs(dt - period)
+    out.update({
+        "intervals": int(len(dt)),
+        "period_ms": {k: float(1e3 * v) for k, v in _pct(dt).items()},
+        "jitter_ms": {k: float(1e3 * v) for k, v in _pct(jit).items()},
+    })
+    return out
+
+
+def _pct(x: np.ndarray) -> dict[str, float]:
+    return {"p50": np.percentile(x, 50), "p99": np.percentile(x, 99), "max": np.max(x)}
+
+
+# --- the benchmark (node in this process) ---------------------------------------------
+class Probe:
+    """Wrappers on the node's own objects: command arrival, block compute and publish."""
+
+    def __init__(self, node) -> None:
+        self.commands: list[tuple[int, int, dict]] = []  # (mono ns, wall ns, kwargs)
+        self.blocks: list[tuple[int, int, float, float]] = []  # (mono ns, index, rpm0, rpm1)
+        self.advance_cpu = self.publish_cpu = 0.0
+        self.counting = False
+        sim = node.sim
+        set_commands, advance, publish = sim.set_commands, sim.advance, node._publish_block
+
+        def on_set_commands(**kw):
+            self.commands.append((time.monotonic_ns(), time.time_ns(), kw))
+            return set_commands(**kw)
+
+        def on_advance(n):
+            c0 = time.thread_time()
+            block = advance(n)
+            if self.counting:
+                self.advance_cpu += time.thread_time() - c0
+            return block
+
+        def on_publish(block):
+            self.blocks.append((time.monotonic_ns(), block.first_index, float(block.rpm[0]),
+                                float(block.rpm[-1])))
+            c0 = time.thread_time()
+            publish(block)
+            if self.counting:
+                self.publish_cpu += time.thread_time() - c0
+
+        sim.set_commands, sim.advance, node._publish_block = on_set_commands, on_advance, on_publish
+
+
+def spin_until(ex, deadline: float, proc=None) -> str | None:
+    """Spin the executor until the monotonic deadline (or a line from proc's stdout)."""
+    while (now := time.monotonic()) < deadline:
+        ex.spin_once(timeout_sec=min(0.1, deadline - now))
+        if proc is not None and select.select([proc.stdout], [], [], 0)[0]:
+            return proc.stdout.readline().strip()
+    return None
+
+
+def fmt3(d: dict | None) -> str:
+    if not d:
+        return "n/a"
+    return f"{d['p50']:7.3f} {d['p99']:7.3f} {d['max']:7.3f}"
+
+
+def bench(seconds: float, domain: int) -> int:
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    from crank_sim.nodes.simulator_node import SimulatorNode
+
+    load0 = os.getloadavg()
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = SimulatorNode(context=ctx)
+    probe = Probe(node)
+    fs, block = node.fs, node.block_samples
+    period = block / fs
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, __file__, "--helper", "--domain", str(domain)],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        line = spin_until(ex, time.monotonic() + 60.0, proc)
+        if line != "ready":
+            raise SystemExit(f"helper did not get ready: {line!r}")
+        spin_until(ex, time.monotonic() + 1.0)  # settle after discovery
+        t_start = time.monotonic() + 0.05
+        t_end = t_start + seconds
+        steps, k = [], 0
+        while t_start + 1.0 + STEP_EVERY_S * k < t_end - 0.5:
+            steps.append([t_start + 1.0 + STEP_EVERY_S * k, STEPS_RPM[k % 2]])
+            k += 1
+        proc.stdin.write(json.dumps({"start": t_start, "end": t_end, "steps": steps, "fs": fs,
+                                     "block_samples": block}) + "\n")
+        proc.stdin.flush()
+        floor = subprocess.Popen([sys.executable, __file__, "--sleeper", str(t_start),
+                                  str(t_end)], stdout=subprocess.PIPE, text=True)
+        spin_until(ex, t_start)
+        w0, c0, r0 = time.monotonic(), time.process_time(), resource.getrusage(
+            resource.RUSAGE_SELF)
+        j0 = cpu_jiffies()
+        probe.counting = True
+        spin_until(ex, t_end)
+        probe.counting = False
+        w1, c1, r1 = time.monotonic(), time.process_time(), resource.getrusage(
+            resource.RUSAGE_SELF)
+        j1 = cpu_jiffies()
+        misses, gaps = node.pacer.deadline_misses, node.pacer.gaps
+        epoch_ns = node.pacer.epoch_ns
+        # keep serving while the helper finishes its window and reports
+        deadline = time.monotonic() + 30.0
+        out = ""
+        while time.monotonic() < deadline and proc.poll() is None:
+            spin_until(ex, time.monotonic() + 0.1)
+        out = proc.communicate(timeout=30)[0]
+        floor_stats = json.loads(floor.communicate(timeout=30)[0].strip().splitlines()[-1])
+        # baseline: what the executor and the timers cost with nothing to do
+        ex.remove_node(node)
+        idle_node = rclpy.create_node("bench_idle", context=ctx)
+        rates = (2.0 / period, node.params["status_rate"], node.params["diagnostics_rate"])
+        for rate in rates:
+            idle_node.create_timer(1.0 / rate, lambda: None)
+        ex.add_node(idle_node)
+        spin_until(ex, time.monotonic() + 0.5)
+        i0, ic0 = time.monotonic(), time.process_time()
+        spin_until(ex, i0 + min(3.0, seconds / 2))
+        idle = (time.process_time() - ic0) / (time.monotonic() - i0)
+        ex.remove_node(idle_node)
+        idle_node.destroy_node()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    load1 = os.getloadavg()
+    report = json.loads(out.strip().splitlines()[-1])
+    if "error" in report:
+        raise SystemExit(f"helper: {report['error']}")
+
+    wall = w1 - w0
+    cpu = (c1 - c0) / wall
+    user, sys_ = (r1.ru_utime - r0.ru_utime) / wall, (r1.ru_stime - r0.ru_stime) / wall
+    adv, pub = probe.advance_cpu / wall, probe.publish_cpu / wall
+    sub = report["stats"]
+    win_blocks = [b for b in probe.blocks if w0 * 1e9 <= b[0] <= w1 * 1e9]
+    pub_stats = period_stats(np.array([b[0] for b in win_blocks], dtype=np.int64),
+                             np.array([b[1] / fs for b in win_blocks]), fs, block)
+
+    print(f"bench_simulator_node: SimulatorNode default parameters, fs {fs:g} Hz, blocks of "
+          f"{block} samples ({1e3 * period:g} ms), time_scale {node.time_scale:g}; "
+          f"domain {domain}, localhost; window {wall:.1f} s")
+    print(f"load average: start {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}, "
+          f"end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} ({os.cpu_count()} CPUs)\n")
+    machine = (j1[0] - j0[0]) / max(1, j1[1] - j0[1]) * (os.cpu_count() or 1)
+    print(f"machine CPU busy during the window (/proc/stat): {machine:.2f} of "
+          f"{os.cpu_count()} cores, this process {cpu:.2f}; involuntary context switches of this "
+          f"process: {r1.ru_nivcsw - r0.ru_nivcsw}\n")
+    print("CPU of the node process (process_time delta / wall delta, all threads):")
+    print(f"  total {cpu:6.2%} of one core   (user {user:.2%}, sys {sys_:.2%})")
+    per_block = 1e3 * probe.advance_cpu / max(1, len(win_blocks))
+    print(f"    Simulator.advance   {adv:6.2%}   ({per_block:.3f} ms CPU per block)")
+    print(f"    block publishing    {pub:6.2%}   (2 topics: to message + rclpy publish)")
+    print(f"    rest                {cpu - adv - pub:6.2%}   (executor, timers, status, "
+          "diagnostics, DDS threads)")
+    rates_text = "/".join(f"{r:g}" for r in rates)
+    print(f"  for scale: a bare node with no-op timers at the node's rates ({rates_text} Hz) "
+          f"on the same executor: {idle:.2%} of one core")
+    print(f"  node pacer: {misses} deadline misses, {gaps} gaps\n")
+    print(f"block period ({1e3 * period:g} ms nominal), ms:"
+          f"{'p50':>22}{'p99':>8}{'max':>8}")
+    print(f"  subscriber (other process) period  {fmt3(sub.get('period_ms'))}")
+    print(f"  subscriber jitter |dt - period|    {fmt3(sub.get('jitter_ms'))}"
+          f"   ({sub['blocks']} blocks, {sub['lost']} lost, {sub.get('intervals', 0)} intervals)")
+    print(f"  node publish period                {fmt3(pub_stats.get('period_ms'))}")
+    print(f"  node publish jitter                {fmt3(pub_stats.get('jitter_ms'))}")
+    print(f"  OS floor: 5 ms time.sleep loop,    {fmt3(floor_stats['late_ms'])}"
+          f"   ({floor_stats['wakeups']} wake-ups, {floor_stats['over_2ms']} > 2 ms late)")
+    print("    lateness in a 3rd plain-Python process, same window")
+    recv = report["recv"]
+    by_index = {round(r[2] * fs): r for r in recv}
+    ages = [(r[1] - (epoch_ns + round(r[2] * fs) * 1e9 / fs)) / 1e6 - 1e3 * (block - 1) / fs
+            for r in recv if w0 * 1e9 <= r[0] <= w1 * 1e9]
+    if ages:
+        a = _pct(np.array(ages))
+        print(f"  age at receive (wall - last sample)  {fmt3(a)}")
+
+    # command latency
+    print("\nspeed step latency, ms (t0 helper publishes, t1 node set_commands, "
+          "t2 reacting block published, t3 it is received):")
+    print(f"  {'step':>16}{'t1-t0':>9}{'t2-t1':>9}{'t3-t2':>9}{'t3-t0':>9}"
+          f"{'ramp starts':>13}  reflects")
+    cmds = [c for c in probe.commands if "speed_rpm" in c[2] and c[0] >= w0 * 1e9]
+    totals = []
+    prev = 1000.0
+    for t0, cmd in zip(report["cmd_pub_ns"], cmds, strict=False):
+        t1, t1_wall, kw = cmd
+        after = [b for b in probe.blocks if b[0] >= t1]
+        before = [b for b in probe.blocks if b[0] < t1]
+        if not after:
+            print(f"  {prev:g} -> {kw['speed_rpm']:g}: no block after the command")
+            continue
+        t2, index, rpm0, rpm1 = after[0]
+        old = before[-1][3] if before else prev
+        reflects = abs(rpm1 - old) > 1e-9 and abs(rpm0 - old) > 1e-12
+        ramp_ms = (epoch_ns + index * 1e9 / fs - t1_wall) / 1e6  # first new sample vs arrival
+        r = by_index.get(index)
+        t3 = r[0] if r else None
+        total = (t3 - t0) / 1e6 if t3 else float("nan")
+        totals.append(total)
+        e2e = f"{(t3 - t2) / 1e6:9.2f}" if t3 else f"{'lost':>9}"
+        label = f"{prev:g} -> {kw['speed_rpm']:g}"
+        print(f"  {label:>16}{(t1 - t0) / 1e6:9.2f}"
+              f"{(t2 - t1) / 1e6:9.2f}{e2e}{total:9.2f}{ramp_ms:+13.2f}  "
+              f"{'yes' if reflects else 'NO'}")
+        prev = kw["speed_rpm"]
+    finite = [x for x in totals if np.isfinite(x)]
+    if finite:
+        print(f"  total t3-t0: median {np.median(finite):.2f} ms, max {max(finite):.2f} ms over "
+              f"{len(finite)} steps")
+    print("  'ramp starts': sample time of the first sample on the new ramp minus the command's "
+          "arrival (wall clock);\n  negative = the ramp starts on samples whose time had "
+          "already passed (the stream runs <= one block behind the clock).")
+
+    cpu_ok = cpu <= TARGET_CPU
+    jit = sub.get("jitter_ms", {}).get("p99", float("inf"))
+    jit_ok = jit <= 1e3 * TARGET_JITTER_P99_S
+    print("\ntargets:")
+    print(f"  CPU <= {TARGET_CPU:.0%} of one core: measured {cpu:.2%} -> "
+          f"{'MET' if cpu_ok else 'NOT MET'}")
+    print(f"  p99 period jitter <= {1e3 * TARGET_JITTER_P99_S:g} ms (subscriber, other process): "
+          f"measured {jit:.3f} ms -> {'MET' if jit_ok else 'NOT MET'}")
+    floor_p99 = floor_stats["late_ms"]["p99"]
+    if floor_p99 > 1e3 * TARGET_JITTER_P99_S:
+        print(f"  note: a plain sleep loop on this machine has p99 lateness {floor_p99:.1f} ms in "
+              "the same window, so the jitter target cannot be met (or verified) here; the node's "
+              "own share is the excess over that floor")
+    return 0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="5 s window instead of 15 s")
+    ap.add_argument("--seconds", type=float, default=None, help="measurement window, s")
+    ap.add_argument("--domain", type=int, default=DOMAIN, help="ROS domain id")
+    ap.add_argument("--helper", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--sleeper", nargs=2, type=float, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.sleeper:
+        return sleeper(*args.sleeper)
+    if args.helper:
+        return helper(args.domain)
+    sys.stdout.reconfigure(line_buffering=True)  # keep order with the node's log on stderr
+    seconds = args.seconds if args.seconds else (5.0 if args.quick else 15.0)
+    return bench(seconds, args.domain)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
