@@ -1,0 +1,372 @@
+"""``crank_sim study paper|faults``, ``campbell``, ``waterfall``, ``tune-damper`` + PNGs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from crank_sim.cli.core import add_model_options, parameters_from_args, parse_range
+from crank_sim.parameters import Parameters
+
+
+def _error(message: str) -> Exception:
+    from crank_sim.cli import CliError
+
+    return CliError(message)
+
+
+def _check_speed(value: float, option: str) -> float:
+    if not (math.isfinite(value) and 0.0 < value <= 8000.0):
+        raise _error(f"{option} {value:g}: allowed (0, 8000] rpm")
+    return value
+
+
+def _speed_range(text: str, option: str) -> tuple[float, float]:
+    a, b = parse_range(text, option)
+    _check_speed(a, option)
+    _check_speed(b, option)
+    if a == b:
+        raise _error(f"{option} '{text}': the two speeds must differ")
+    return a, b
+
+
+def _check_load(value: float) -> float:
+    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+        raise _error(f"--load {value:g}: allowed [0, 1]")
+    return value
+
+
+def _out_dir(text: str) -> Path:
+    path = Path(text)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _error(f"--out '{path}': cannot create directory ({exc.strerror or exc})") from None
+    return path
+
+
+def _out_file(text: str, suffixes: tuple[str, ...], option: str = "--out") -> Path:
+    path = Path(text)
+    if path.suffix.lower() not in suffixes:
+        raise _error(f"{option} '{path}': expected a {' or '.join(suffixes)} file")
+    if not path.parent.exists():
+        raise _error(f"{option} '{path}': directory '{path.parent}' does not exist")
+    return path
+
+
+def parse_orders(text: str) -> tuple[float, ...]:
+    """'1,2,4.5' or 'A:B' (step 1) or 'A:B:STEP' -> positive orders; CliError otherwise."""
+    try:
+        if ":" in text:
+            parts = [float(x) for x in text.split(":")]
+            if len(parts) not in (2, 3):
+                raise ValueError
+            a, b = parts[:2]
+            step = parts[2] if len(parts) == 3 else 1.0
+            if step <= 0 or b < a:
+                raise ValueError
+            orders = tuple(float(x) for x in np.arange(a, b + 0.5 * step, step))
+        else:
+            orders = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise _error(f"--orders '{text}': expected a list '1,2,4.5' or a range 'A:B[:STEP]' "
+                     "with A <= B and STEP > 0") from None
+    if not orders or not all(math.isfinite(k) and 0 < k <= 100 for k in orders):
+        raise _error(f"--orders '{text}': orders must be in (0, 100]")
+    return orders
+
+
+def _print_json(data: Any) -> None:
+    from crank_sim.studies.common import _to_json
+
+    print(json.dumps(data, default=_to_json))
+
+
+# --- study paper --------------------------------------------------------------------------
+def cmd_study_paper(args: argparse.Namespace) -> int:
+    from crank_sim.studies import paper
+
+    params = parameters_from_args(args)
+    load = _check_load(args.load)
+    rpm = _check_speed(args.rpm, "--rpm") if args.rpm is not None else None
+    sweep = _speed_range(args.sweep, "--sweep")
+    if args.duration is not None and not (0 < args.duration <= 600):
+        raise _error(f"--duration {args.duration:g}: allowed (0, 600] s")
+    Parameters().updated({"fs": args.fs})
+    out = _out_dir(args.out)
+    s = paper.run(params, out, rpm=rpm, sweep=sweep, load=load, duration=args.duration,
+                  fs=args.fs)
+    if args.json:
+        _print_json(s)
+        return 0
+    f = s["findings"]
+    print(f"wrote {out}/paper_uncoupled.png, {out}/paper_coupled.png, {out}/summary.json")
+    print(f"coupling off: bending spectra with/without damper differ by "
+          f"{f['uncoupled_bending_spectra_max_rel_diff']:.1e} (identical: "
+          f"{f['uncoupled_bending_identical']})")
+    print(f"coupling on:  tangential bending spectra differ by "
+          f"{100 * f['coupled_tangential_bending_spectra_max_rel_diff']:.1f} % "
+          f"(radial {f['coupled_radial_bending_spectra_max_rel_diff']:.1e})")
+    for state in ("uncoupled", "coupled"):
+        print(f"{state:>9}: damper / no damper, twist resonance peak "
+              f"{f['torsional_resonance_peak_ratio'][state]:.3f}, run spectrum peak "
+              f"{f['torsional_spectrum_peak_ratio'][state]:.3f}")
+    return 0
+
+
+# --- study faults -------------------------------------------------------------------------
+def cmd_study_faults(args: argparse.Namespace) -> int:
+    from crank_sim.studies import faults_study
+
+    params = parameters_from_args(args)
+    Parameters().updated({"damper_aging": args.aging, "crank_stiffness_loss": args.stiffness_loss,
+                          "misfire_cylinder": args.misfire_cylinder,
+                          "misfire_severity": args.misfire_severity})
+    rpm = _check_speed(args.rpm, "--rpm")
+    if rpm < 300:
+        raise _error(f"--rpm {rpm:g}: allowed [300, 8000] rpm for the IAS record")
+    out = _out_dir(args.out)
+    s = faults_study.run(params, out, aging=args.aging, stiffness_loss=args.stiffness_loss,
+                         misfire_cylinder=args.misfire_cylinder,
+                         misfire_severity=args.misfire_severity, rpm=rpm,
+                         load=_check_load(args.load))
+    if args.json:
+        _print_json(s)
+        return 0
+
+    def modes(entry: dict) -> str:
+        return ", ".join(f"{m['f_hz']:.0f} Hz ({m['dominant']})" for m in entry["torsional_modes"])
+
+    print(f"wrote {out}/faults.png, {out}/faults.json")
+    print(f"healthy:        torsional modes {modes(s['healthy'])}; anti-resonance "
+          f"{s['healthy']['anti_resonances_hz']} Hz")
+    print(f"aged rubber:    torsional modes {modes(s['damper_aging'])}; anti-resonance "
+          f"{s['damper_aging']['anti_resonances_hz']} Hz")
+    det = s["ring_detached"]
+    print(f"ring detached:  torsional modes {modes(det)}; anti-resonance "
+          f"{det['anti_resonances_hz']} Hz; peak receptance x "
+          f"{det['peak_receptance'] / det['healthy_peak_receptance']:.1f}")
+    m = s["misfire"]
+    print(f"misfire:        half/integer order ratio of the IAS {m['ias_half_order_ratio']:.3f} "
+          f"(healthy {m['healthy_ias_half_order_ratio']:.1e}); order 0.5 "
+          f"{m['ias_order_0.5_rpm']:.1f} rpm")
+    print(f"stiffness loss: torsional modes {modes(s['crank_stiffness_loss'])}")
+    return 0
+
+
+# --- campbell -----------------------------------------------------------------------------
+def cmd_campbell(args: argparse.Namespace) -> int:
+    from crank_sim.studies.campbell import campbell, crossing_table, plot_campbell
+
+    params = parameters_from_args(args)
+    rpm_range = _speed_range(args.rpm_range, "--rpm-range")
+    orders = parse_orders(args.orders)
+    out = _out_file(args.out, (".png",))
+    data = campbell(params, rpm_range, orders)
+    plot_campbell(data, out)
+    if args.json:
+        _print_json({"out": str(out), "rpm_range": list(data.rpm_range),
+                     "orders": list(data.orders),
+                     "modes": [{"f_hz": f, "dominant": d}
+                               for f, d in zip(data.frequencies_hz, data.dominant)],
+                     "crossings": [c.as_dict() for c in data.crossings]})
+        return 0
+    print(f"wrote {out}: {len(data.crossings)} crossings in "
+          f"{data.rpm_range[0]:g}-{data.rpm_range[1]:g} rpm")
+    print(crossing_table(data))
+    return 0
+
+
+# --- waterfall ----------------------------------------------------------------------------
+def cmd_waterfall(args: argparse.Namespace) -> int:
+    from crank_sim.modal import damped_modes
+    from crank_sim.model import assemble
+    from crank_sim.studies import waterfall as wf
+
+    params = parameters_from_args(args)
+    out = _out_file(args.out, (".png",))
+    names = tuple(x.strip() for x in args.channels.split(",") if x.strip())
+    allowed = ("twist", "phi_L", "phi_P", "u_n1", "u_n2", "u_t1", "u_t2")
+    if not names or any(n not in allowed for n in names):
+        raise _error(f"--channels '{args.channels}': choose from {', '.join(allowed)}")
+    if not 1 <= args.max_order <= 40:
+        raise _error(f"--max-order {args.max_order:g}: allowed [1, 40]")
+    kw = {"max_order": args.max_order}
+    if args.bag:
+        from crank_sim.bag.writer import BagError
+
+        if not Path(args.bag).exists():
+            raise _error(f"--bag '{args.bag}': no such file or directory")
+        try:
+            data = wf.from_bag(args.bag, names, args.namespace, **kw)
+        except (BagError, KeyError, ValueError) as exc:
+            raise _error(f"--bag '{args.bag}': {exc}") from None
+    else:
+        from crank_sim.simulation import simulate
+
+        sweep = _speed_range(args.sweep, "--sweep")
+        if not 0 < args.duration <= 600:
+            raise _error(f"--duration {args.duration:g}: allowed (0, 600] s")
+        p = params.updated({"fs": args.fs, "load": _check_load(args.load)})
+        data = wf.from_result(simulate(p, args.duration, sweep=sweep), names, **kw)
+    if data.rpm.size == 0:
+        raise _error("no complete order frame: the run is too short or too slow")
+    model = assemble(params)
+    data.modes = [(m.frequency_hz, m.dominant(model.dofs)) for m in damped_modes(model)]
+    wf.plot_waterfall(data, out)
+    s = {"out": str(out), **data.summary()}
+    if args.json:
+        _print_json(s)
+        return 0
+    print(f"wrote {out}: {s['rpm_bins']} rpm bins, order resolution {s['order_resolution']:g} "
+          f"({s['source']})")
+    for name, c in s["channels"].items():
+        print(f"  {name}: largest {c['max_amplitude']:.3g} {c['unit']} at order "
+              f"{c['order']:g}, {c['rpm']:.0f} rpm")
+    return 0
+
+
+# --- tune-damper --------------------------------------------------------------------------
+def cmd_tune_damper(args: argparse.Namespace) -> int:
+    from crank_sim.studies.tuning import plot_tuning, tune_damper, write_params_yaml
+
+    params = parameters_from_args(args)
+    rpm_range = _speed_range(args.rpm_range, "--rpm-range")
+    out = _out_file(args.out, (".yaml", ".yml"))
+    plot = _out_file(args.plot, (".png",), "--plot") if args.plot else None
+    res = tune_damper(params, args.target, rpm_range, _check_load(args.load), args.objective)
+    d = res.as_dict()
+    dh = res.den_hartog
+    comment = (f"crank_sim tune-damper: {res.damper} damper tuned for the {res.target} response,\n"
+               f"{rpm_range[0]:g}-{rpm_range[1]:g} rpm, load {res.load:g} ({res.objective}).\n"
+               f"Den Hartog start: f_n {dh['f_n_hz']:.1f} Hz, modal inertia "
+               f"{dh['modal_inertia']:.4g} kg m^2, mu {dh['mu']:.3f}.\n"
+               f"Use: crank_sim simulate --config {out.name} ...  (other keys: defaults)")
+    try:
+        write_params_yaml(out, res.tuned, comment)
+        if plot is not None and res.curves:
+            plot_tuning(res, plot)
+    except OSError as exc:
+        raise _error(f"cannot write ({exc.strerror or exc})") from None
+    d["out"] = str(out)
+    if args.json:
+        _print_json(d)
+        return 0
+    ratio = "" if math.isnan(dh["f_ratio"]) else f", f_d/f_n {dh['f_ratio']:.4f}"
+    print(f"Den Hartog: f_n {dh['f_n_hz']:.1f} Hz, modal inertia at the pulley "
+          f"{dh['modal_inertia']:.4g} kg m^2, mu {dh['mu']:.3f}{ratio}, zeta {dh['zeta']:.3f}")
+    for label, values in (("before", res.before), ("Den Hartog", res.start), ("tuned", res.tuned)):
+        print(f"  {label:>10}: " + ", ".join(f"{k} = {v:.4g}" for k, v in values.items()))
+    units = ("rad", "m") if res.objective == "orders" else ("rad/(N m)", "m/(N m)")
+    for key, label in (("twist", f"torsional (twist) {units[0]}"),
+                       ("u_t", f"transverse (u_t) {units[1]}")):
+        if key in res.peaks_before:
+            print(f"  peak {label}: before {res.peaks_before[key]:.4g}, Den Hartog "
+                  f"{res.peaks_start[key]:.4g}, tuned {res.peaks_after[key]:.4g} "
+                  f"({-100 * d['reduction'][key]:+.1f} %)")
+    print(f"wrote {out}" + (f" and {plot}" if plot is not None else ""))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    study = sub.add_parser("study", help="engineering studies: paper reproduction, faults",
+                           description="Studies on the model; each writes PNGs and JSON.")
+    studies = study.add_subparsers(dest="study", metavar="STUDY")
+    study.set_defaults(func=lambda _args: (study.print_help(), 2)[1])
+
+    q = studies.add_parser(
+        "paper", help="the paper's Fig. 7-10: coupling off/on x damper off/on",
+        description="Torsional and bending spectra of the four cases (run-up sweep, or "
+                    "--rpm for one speed) and receptances; writes paper_uncoupled.png, "
+                    "paper_coupled.png and summary.json with the peak amplitudes and findings.")
+    q.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
+    q.add_argument("--rpm", type=float, metavar="R", help="constant speed instead of the sweep")
+    q.add_argument("--sweep", default="1000:6000", metavar="A:B",
+                   help="run-up speed range, rpm (default 1000:6000)")
+    q.add_argument("--load", type=float, default=1.0, metavar="L", help="load 0..1 (default 1)")
+    q.add_argument("--duration", type=float, metavar="S",
+                   help="simulated s per case (default 10 for the sweep, 4 at --rpm)")
+    q.add_argument("--fs", type=float, default=10000.0, metavar="HZ",
+                   help="sample rate (default 10000)")
+    add_model_options(q)
+    q.add_argument("--json", action="store_true", help="print summary.json to stdout")
+    q.set_defaults(func=cmd_study_paper)
+
+    q = studies.add_parser(
+        "faults", help="each fault's signature against healthy",
+        description="Aged rubber, detached ring, misfire and crank stiffness loss against the "
+                    "healthy engine; writes faults.png and faults.json.")
+    q.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
+    q.add_argument("--aging", type=float, default=1.0, metavar="A",
+                   help="damper_aging of the aged case, 0..1 (default 1)")
+    q.add_argument("--stiffness-loss", type=float, default=0.3, metavar="X",
+                   help="crank_stiffness_loss of the cracked case, 0..0.9 (default 0.3)")
+    q.add_argument("--misfire-cylinder", type=int, default=1, choices=(1, 2),
+                   help="misfiring cylinder (default 1)")
+    q.add_argument("--misfire-severity", type=float, default=1.0, metavar="S",
+                   help="heat release lost, 0..1 (default 1)")
+    q.add_argument("--rpm", type=float, default=2000.0, metavar="R",
+                   help="speed of the misfire IAS record (default 2000)")
+    q.add_argument("--load", type=float, default=1.0, metavar="L", help="load 0..1 (default 1)")
+    add_model_options(q)
+    q.add_argument("--json", action="store_true", help="print faults.json to stdout")
+    q.set_defaults(func=cmd_study_faults)
+
+    p = sub.add_parser("campbell", help="Campbell diagram: natural frequencies vs speed",
+                       description="Natural frequencies vs speed with engine-order lines and "
+                                   "crossing points (critical speeds), plus a crossing table.")
+    p.add_argument("--out", required=True, metavar="F.png", help="output PNG")
+    p.add_argument("--rpm-range", default="750:6500", metavar="A:B",
+                   help="speed range, rpm (default 750:6500)")
+    p.add_argument("--orders", default="0.5:12:0.5", metavar="LIST",
+                   help="engine orders: '1,2,4.5' or 'A:B[:STEP]' (default 0.5:12:0.5)")
+    add_model_options(p)
+    p.add_argument("--json", action="store_true", help="print modes and crossings as JSON")
+    p.set_defaults(func=cmd_campbell)
+
+    p = sub.add_parser("waterfall", help="order/rpm/amplitude map of a run-up",
+                       description="Order waterfall of the angular and transverse displacement "
+                                   "from a batch run-up (default) or a recorded bag (--bag).")
+    p.add_argument("--out", required=True, metavar="F.png", help="output PNG")
+    p.add_argument("--bag", metavar="PATH", help="read a bag (directory or .mcap) instead")
+    p.add_argument("--namespace", default="/crank", metavar="NS",
+                   help="stream namespace in the bag (default /crank)")
+    p.add_argument("--sweep", default="1000:6000", metavar="A:B",
+                   help="run-up speed range, rpm (default 1000:6000)")
+    p.add_argument("--duration", type=float, default=20.0, metavar="S",
+                   help="run-up duration, s (default 20)")
+    p.add_argument("--load", type=float, default=1.0, metavar="L", help="load 0..1 (default 1)")
+    p.add_argument("--fs", type=float, default=10000.0, metavar="HZ",
+                   help="sample rate of the run (default 10000)")
+    p.add_argument("--channels", default="twist,u_t1", metavar="LIST",
+                   help="channels, one panel each: twist, phi_L, phi_P, u_n1 .. u_t2 "
+                        "(default twist,u_t1)")
+    p.add_argument("--max-order", type=float, default=12.0, metavar="N",
+                   help="highest order shown (default 12)")
+    add_model_options(p)
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
+    p.set_defaults(func=cmd_waterfall)
+
+    p = sub.add_parser("tune-damper", help="Den Hartog start, then numeric damper tuning",
+                       description="Tune k_TVD and c_TVD (viscous: c_visc; wideband: both "
+                                   "rings) over the speed range on the coupled model; writes "
+                                   "the tuned values as a params YAML.")
+    p.add_argument("--target", choices=("torsional", "transverse", "both"), default="torsional",
+                   help="response to minimise (default torsional)")
+    p.add_argument("--rpm-range", default="1000:6000", metavar="A:B",
+                   help="speed range, rpm (default 1000:6000)")
+    p.add_argument("--load", type=float, default=1.0, metavar="L", help="load 0..1 (default 1)")
+    p.add_argument("--objective", choices=("orders", "frf"), default="orders",
+                   help="engine-order response over the speeds (default) or receptance peak")
+    p.add_argument("--out", default="tuned_damper.yaml", metavar="F.yaml",
+                   help="params YAML to write (default tuned_damper.yaml)")
+    p.add_argument("--plot", metavar="F.png", help="also plot response vs speed before/after")
+    add_model_options(p)
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=cmd_tune_damper)
+

@@ -1,0 +1,365 @@
+"""Sensor models: incremental encoder (IAS) at the pulley and a bearing accelerometer.
+
+Pure numpy/scipy, no rclpy. Each sensor is fed simulation blocks one after the
+other (anything with ``t`` (N,) s, ``q``, ``qd``, ``Q`` (N, ndof), ``rpm``
+(N,) and ``theta`` (N,) nominal crank angle in [0, 4 pi) rad, e.g.
+:class:`crank_sim.simulation.Block`, or :func:`result_blocks` of a batch run),
+keeps its state across blocks and returns an N x C array with the stream
+layout of :mod:`crank_sim.streams`: column ``t`` (s since the stream epoch, on
+the grid ``n / rate``) first, then the channels in :data:`ENCODER_COLUMNS` /
+:data:`ACCELEROMETER_COLUMNS`. Noise comes from generators seeded with
+``sensor_seed``: the same seed and the same run give the same stream, however
+the run is cut into blocks.
+
+Encoder / instantaneous angular speed (IAS), :class:`EncoderIAS`
+    The disc turns with the pulley, angle ``theta_abs + phi_P`` (the nominal
+    angle unwrapped plus the torsional deviation of the pulley). Line j sits
+    at ``j 2 pi / L + e[j mod L]`` (``L = encoder_lines``, ``e`` a fixed
+    zero-mean pattern of rms ``encoder_line_error``, seeded). An edge is the
+    time the disc angle reaches a line (linear interpolation between samples),
+    plus white jitter (rms ``encoder_jitter``), captured by a timer of
+    ``encoder_clock`` Hz (rounded up to the next tick). The meter knows only
+    the nominal pitch: pulse k gives ``IAS_k = (2 pi / L) / (t_k - t_k-1)``,
+    in rpm. The stream samples it at ``encoder_rate`` (zero-order hold of the
+    last completed pulse, limited by ``pitch / (t - t_last_edge)`` so it
+    falls to zero when the shaft stops; the nominal speed until the first
+    pulse interval completes). :attr:`EncoderIAS.last_pulses` holds the
+    per-pulse values of the last block.
+
+Accelerometer at a main bearing, :class:`Accelerometer`
+    Idealised: the bearing housing moves with the shaft deflection at the
+    bearing (rigid block, transmissibility 1; scale the result for a real
+    engine). The deflection at the bearing is the bending of crank 1, crank 2
+    or their mean (``accelerometer_crank`` 1, 2 or 0 = middle journal), in the
+    rotating frame ``(u_n, u_t)``. Projected on a fixed direction at angle
+    ``gamma = accelerometer_direction`` from the cylinder axis (positive with
+    rotation), with ``a = beta - gamma`` and the crank angle ``beta`` (theta,
+    minus cylinder2_offset for crank 2; the small phi_L is neglected)::
+
+        s   = u_n cos a - u_t sin a
+        s'' = (u_n'' - 2 W u_t' - W^2 u_n - W' u_t) cos a
+            - (u_t'' + 2 W u_n' - W^2 u_t + W' u_n) sin a      (W = Omega)
+
+    with ``q'' = M^-1 (Q - C q' - K q)`` exact at each sample. So the
+    rotating static deflection (centrifugal, mean gas load) appears at order 1
+    like an unbalance, and each bending order k appears at k +- 1. Then a
+    4th-order Butterworth anti-alias low-pass at 0.4 ``accelerometer_rate``
+    (only when the rate is below the simulation rate), sampling at
+    ``accelerometer_rate`` (linear interpolation), white noise (rms
+    ``accelerometer_noise``) and an ADC of ``accelerometer_bits`` over
+    +- ``accelerometer_range`` (rounding, clipping).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from scipy import signal
+
+from crank_sim.parameters import Parameters
+
+TWO_PI = 2.0 * np.pi
+CYCLE = 4.0 * np.pi
+RPM = TWO_PI / 60.0  # rad/s per rpm
+
+#: Columns of the encoder stream: time, instantaneous angular speed at the pulley (rpm).
+ENCODER_COLUMNS = ("t", "ias_rpm")
+#: Columns of :attr:`EncoderIAS.last_pulses`: edge time (s, not on a grid), IAS (rpm).
+PULSE_COLUMNS = ("t", "ias_rpm")
+#: Columns of the accelerometer stream: time, acceleration along the sensing direction (m/s^2).
+ACCELEROMETER_COLUMNS = ("t", "accel")
+#: Proposed relative topic names (namespaced like the other streams).
+TOPIC_ENCODER = "sensors/encoder_ias"
+TOPIC_ACCELEROMETER = "sensors/accelerometer"
+
+
+class ModelLike(Protocol):
+    """What the sensors need of a model: coordinate names and (for the accelerometer) M, C, K."""
+
+    dofs: tuple[str, ...]
+    M: np.ndarray
+    C: np.ndarray
+    K: np.ndarray
+
+
+def _seeds(seed: int, sensor: int) -> list[np.random.SeedSequence]:
+    """Two independent seed sequences (fixed pattern, running noise) for one sensor."""
+    return np.random.SeedSequence([int(seed), sensor]).spawn(2)
+
+
+class _Grid:
+    """Output sample grid ``n / rate``: the points up to each block's last time."""
+
+    def __init__(self, rate: float) -> None:
+        self.rate = float(rate)
+        self.next_n: int | None = None
+
+    def take(self, t_first: float, t_last: float) -> np.ndarray:
+        """Grid times (s) not yet taken, from the first block's start up to ``t_last``."""
+        if self.next_n is None:
+            self.next_n = int(np.ceil(t_first * self.rate - 1e-9))
+        last_n = int(np.floor(t_last * self.rate + 1e-9))
+        n = np.arange(self.next_n, last_n + 1, dtype=np.int64)
+        self.next_n = max(self.next_n, last_n + 1)
+        return n / self.rate
+
+
+class EncoderIAS:
+    """Incremental encoder at the pulley giving the instantaneous angular speed (rpm).
+
+    Args:
+        params: the ``encoder_*`` and ``sensor_seed`` settings are used.
+        model: anything with ``dofs`` containing ``phi_P`` (CrankModel, SimulationResult).
+    """
+
+    columns = ENCODER_COLUMNS
+
+    def __init__(self, params: Parameters, model: ModelLike) -> None:
+        self.lines = int(params["encoder_lines"])
+        self.pitch = TWO_PI / self.lines
+        self.clock = float(params["encoder_clock"])
+        self.jitter = float(params["encoder_jitter"])
+        self.rate = float(params["encoder_rate"])
+        pattern_seed, noise_seed = _seeds(params["sensor_seed"], 1)
+        e = np.random.default_rng(pattern_seed).standard_normal(self.lines)
+        if self.lines > 1:
+            e -= e.mean()
+            e *= float(params["encoder_line_error"]) / max(np.sqrt(np.mean(e * e)), 1e-300)
+        else:
+            e[:] = 0.0
+        #: Graduation error of each line, rad (limited to +- 0.4 pitch so lines keep their order).
+        self.line_error = np.clip(e, -0.4 * self.pitch, 0.4 * self.pitch)
+        self._noise_seed = noise_seed
+        self.set_model(model)
+        self.reset()
+
+    def set_model(self, model: ModelLike) -> None:
+        """Follow a re-assembled model (the DOF order may change)."""
+        self._i_p = tuple(model.dofs).index("phi_P")
+
+    def reset(self) -> None:
+        """Forget the run: the next block starts a new record (same noise sequence)."""
+        self._rng = np.random.default_rng(self._noise_seed)
+        self._grid = _Grid(self.rate)
+        self._prev: tuple[float, float] | None = None  # time s, raw theta of the last sample
+        self._theta_abs = 0.0  # unwrapped nominal angle of the last sample, rad
+        self._alpha_max = -np.inf  # largest disc angle reached, rad
+        self._t_alpha_max = 0.0  # and its time, s
+        self._last_edge: float | None = None  # time of the newest edge, s
+        self._ias: float | None = None  # IAS of the newest completed pulse, rpm
+        #: Per-pulse output of the last block: (K, 2) = [edge time s, IAS rpm].
+        self.last_pulses = np.empty((0, 2))
+
+    def process(self, block: Any) -> np.ndarray:
+        """IAS samples (K, 2) = [t, ias_rpm] on the ``encoder_rate`` grid up to the block end."""
+        t = np.asarray(block.t, dtype=float)
+        if t.size == 0:
+            return np.empty((0, 2))
+        theta = np.asarray(block.theta, dtype=float)
+        phi = np.asarray(block.q, dtype=float)[:, self._i_p]
+        if self._prev is None:
+            theta_abs = np.unwrap(theta, period=CYCLE)
+        else:
+            step = np.diff(np.concatenate(([self._prev[1]], theta)))
+            step = (step + 0.5 * CYCLE) % CYCLE - 0.5 * CYCLE
+            theta_abs = self._theta_abs + np.cumsum(step)
+        alpha = theta_abs + phi
+        if self._prev is None:
+            ts, am = t, np.maximum.accumulate(alpha)
+        else:  # reverse motion produces no edges: count on the running maximum
+            ts = np.concatenate(([self._t_alpha_max], t))
+            am = np.maximum.accumulate(np.concatenate(([self._alpha_max], alpha)))
+        self._theta_abs = float(theta_abs[-1])
+        self._prev = (float(t[-1]), float(theta[-1]))
+        edges = self._edges(ts, am)
+        if am[-1] > self._alpha_max:
+            self._alpha_max, self._t_alpha_max = float(am[-1]), float(ts[-1])
+        pulses = self._pulses(edges)
+        self.last_pulses = pulses
+        grid = self._grid.take(t[0], t[-1])
+        return np.column_stack((grid, self._sample(grid, pulses, t, block.rpm)))
+
+    def _edges(self, ts: np.ndarray, am: np.ndarray) -> np.ndarray:
+        """Captured edge times (s) of the lines in (am[0], am[-1]] (am non-decreasing)."""
+        if am[-1] <= am[0]:
+            return np.empty(0)
+        j_lo = int(np.floor(am[0] / self.pitch - 0.5))
+        j_hi = int(np.floor(am[-1] / self.pitch + 0.5))
+        j = np.arange(j_lo, j_hi + 1, dtype=np.int64)
+        line = j * self.pitch + self.line_error[j % self.lines]
+        line = line[(line > am[0]) & (line <= am[-1])]
+        if line.size == 0:
+            return np.empty(0)
+        i = np.clip(np.searchsorted(am, line, side="left"), 1, am.size - 1)
+        frac = (line - am[i - 1]) / (am[i] - am[i - 1])
+        t_edge = ts[i - 1] + frac * (ts[i] - ts[i - 1])
+        if self.jitter > 0:
+            t_edge = t_edge + self.jitter * self._rng.standard_normal(t_edge.size)
+        t_edge = np.ceil(t_edge * self.clock - 1e-6) / self.clock
+        if self._last_edge is not None:
+            t_edge = np.maximum(t_edge, self._last_edge)
+        return np.maximum.accumulate(t_edge)
+
+    def _pulses(self, edges: np.ndarray) -> np.ndarray:
+        """Per-pulse IAS (K, 2) = [edge time s, rpm] of the pulse intervals completed."""
+        if edges.size == 0:
+            return np.empty((0, 2))
+        first = np.nan if self._last_edge is None else self._last_edge
+        prev = np.concatenate(([first], edges[:-1]))
+        dt = np.maximum(edges - prev, 1.0 / self.clock)
+        self._last_edge = float(edges[-1])
+        ok = np.isfinite(dt)
+        return np.column_stack((edges[ok], self.pitch / dt[ok] / RPM))
+
+    def _sample(self, grid: np.ndarray, pulses: np.ndarray, t: np.ndarray, rpm: Any
+                ) -> np.ndarray:
+        """Zero-order hold of the newest completed pulse at each grid time (rpm)."""
+        if grid.size == 0:
+            return np.empty(0)
+        held_t = self._held_t if self._ias is not None else np.nan
+        held = self._ias if self._ias is not None else np.nan
+        pt = np.concatenate(([held_t], pulses[:, 0]))
+        pv = np.concatenate(([held], pulses[:, 1]))
+        k = np.maximum(np.searchsorted(pulses[:, 0], grid, side="right"), 0)
+        value, since = pv[k], pt[k]
+        if pulses.size:
+            self._ias, self._held_t = float(pulses[-1, 1]), float(pulses[-1, 0])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bound = self.pitch / (grid - since) / RPM
+        value = np.where(bound < value, bound, value)  # no edge for a long time: slowing
+        nominal = np.interp(grid, t, np.asarray(rpm, dtype=float))
+        return np.where(np.isfinite(value), value, nominal)
+
+
+class Accelerometer:
+    """Transverse accelerometer at a main bearing (m/s^2 along a fixed direction).
+
+    Args:
+        params: the ``accelerometer_*``, ``cylinder2_offset`` and ``sensor_seed`` settings.
+        model: anything with ``dofs``, ``M``, ``C``, ``K`` (CrankModel, SimulationResult).
+    """
+
+    columns = ACCELEROMETER_COLUMNS
+
+    def __init__(self, params: Parameters, model: ModelLike) -> None:
+        crank = int(params["accelerometer_crank"])
+        self.weights = {0: (0.5, 0.5), 1: (1.0, 0.0), 2: (0.0, 1.0)}[crank]
+        self.direction = np.radians(float(params["accelerometer_direction"]))
+        self.offsets = np.radians([0.0, float(params["cylinder2_offset"])])
+        self.noise = float(params["accelerometer_noise"])
+        self.full_scale = float(params["accelerometer_range"])
+        self.bits = int(params["accelerometer_bits"])
+        self.rate = float(params["accelerometer_rate"])
+        self._noise_seed = _seeds(params["sensor_seed"], 2)[1]
+        self.set_model(model)
+        self.reset()
+
+    def set_model(self, model: ModelLike) -> None:
+        """Follow a re-assembled model (new matrices, maybe another DOF order)."""
+        dofs = tuple(model.dofs)
+        self._idx = [(dofs.index(f"u_n{i}"), dofs.index(f"u_t{i}")) for i in (1, 2)]
+        self._minv = np.linalg.inv(np.asarray(model.M, dtype=float))
+        self._C = np.asarray(model.C, dtype=float)
+        self._K = np.asarray(model.K, dtype=float)
+
+    def reset(self) -> None:
+        """Forget the run: filter state, last sample, noise sequence."""
+        self._rng = np.random.default_rng(self._noise_seed)
+        self._grid = _Grid(self.rate)
+        self._zi: np.ndarray | None = None
+        self._sos: np.ndarray | None = None
+        self._prev: tuple[float, float, float] | None = None  # t, filtered accel, rpm
+
+    def acceleration(self, block: Any) -> np.ndarray:
+        """Ideal acceleration (N,) m/s^2 along the sensing direction at the block samples."""
+        q, qd, Q = (np.asarray(x, dtype=float) for x in (block.q, block.qd, block.Q))
+        qdd = (Q - qd @ self._C.T - q @ self._K.T) @ self._minv.T
+        t = np.asarray(block.t, dtype=float)
+        w = np.asarray(block.rpm, dtype=float) * RPM
+        if self._prev is not None:
+            w_prev, t_prev = self._prev[2] * RPM, self._prev[0]
+            wd = np.diff(np.concatenate(([w_prev], w))) / np.diff(np.concatenate(([t_prev], t)))
+        else:
+            wd = np.gradient(w, t) if t.size > 1 else np.zeros_like(w)
+        theta = np.asarray(block.theta, dtype=float)
+        acc = np.zeros(t.size)
+        for weight, (i_n, i_t), offset in zip(self.weights, self._idx, self.offsets):
+            if weight == 0.0:
+                continue
+            a = theta - offset - self.direction
+            un, ut, vn, vt, an, at = q[:, i_n], q[:, i_t], qd[:, i_n], qd[:, i_t], \
+                qdd[:, i_n], qdd[:, i_t]
+            radial = an - 2.0 * w * vt - w * w * un - wd * ut
+            tangential = at + 2.0 * w * vn - w * w * ut + wd * un
+            acc += weight * (radial * np.cos(a) - tangential * np.sin(a))
+        return acc
+
+    def process(self, block: Any) -> np.ndarray:
+        """Accelerometer samples (K, 2) = [t, accel] on the ``accelerometer_rate`` grid."""
+        t = np.asarray(block.t, dtype=float)
+        if t.size == 0:
+            return np.empty((0, 2))
+        acc = self.acceleration(block)
+        fs = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else None
+        if self._sos is None and fs is not None and self.rate < 0.999 * fs:
+            self._sos = signal.butter(4, 0.4 * self.rate, fs=fs, output="sos")
+            self._zi = signal.sosfilt_zi(self._sos) * acc[0]
+        if self._sos is not None:
+            acc, self._zi = signal.sosfilt(self._sos, acc, zi=self._zi)
+        if self._prev is not None:
+            ts = np.concatenate(([self._prev[0]], t))
+            ys = np.concatenate(([self._prev[1]], acc))
+        else:
+            ts, ys = t, acc
+        self._prev = (float(t[-1]), float(acc[-1]), float(np.asarray(block.rpm)[-1]))
+        grid = self._grid.take(t[0], t[-1])
+        y = np.interp(grid, ts, ys)
+        if self.noise > 0:
+            y = y + self.noise * self._rng.standard_normal(grid.size)
+        lsb = 2.0 * self.full_scale / 2.0**self.bits
+        codes = np.clip(np.round(y / lsb), -(2.0 ** (self.bits - 1)), 2.0 ** (self.bits - 1) - 1)
+        return np.column_stack((grid, codes * lsb))
+
+
+def make_sensors(params: Parameters, model: ModelLike) -> dict[str, EncoderIAS | Accelerometer]:
+    """The enabled sensors keyed by their proposed topic (:data:`TOPIC_ENCODER`, ...)."""
+    out: dict[str, EncoderIAS | Accelerometer] = {}
+    if params["encoder_enabled"]:
+        out[TOPIC_ENCODER] = EncoderIAS(params, model)
+    if params["accelerometer_enabled"]:
+        out[TOPIC_ACCELEROMETER] = Accelerometer(params, model)
+    return out
+
+
+@dataclass
+class ResultBlock:
+    """A slice of a batch run in the Block layout (what the sensors read)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    Q: np.ndarray
+    rpm: np.ndarray
+    theta: np.ndarray
+
+
+def result_blocks(result: Any, block_samples: int = 4096) -> Iterator[ResultBlock]:
+    """Cut a :class:`~crank_sim.simulation.SimulationResult` into sensor blocks.
+
+    The nominal angle is rebuilt from the speed (trapezoid rule, exact for constant
+    speed and linear sweeps; the simulator's angle is 0 at sample index 0).
+    """
+    t = np.asarray(result.t, dtype=float)
+    w = np.asarray(result.rpm, dtype=float) * RPM
+    theta = np.empty(t.size)
+    if t.size:
+        theta[0] = w[0] * t[0]
+        theta[1:] = theta[0] + np.cumsum(0.5 * (w[1:] + w[:-1]) * np.diff(t))
+    theta %= CYCLE
+    for a in range(0, t.size, block_samples):
+        b = min(a + block_samples, t.size)
+        yield ResultBlock(t[a:b], result.q[a:b], result.qd[a:b], result.Q[a:b], result.rpm[a:b],
+                          theta[a:b])

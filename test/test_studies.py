@@ -1,0 +1,187 @@
+"""Studies: paper reproduction, Campbell crossings, waterfall, damper tuning, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from crank_sim.cli import main
+from crank_sim.modal import damped_modes
+from crank_sim.model import assemble
+from crank_sim.parameters import Parameters, build_parameters, load_yaml
+from crank_sim.simulation import simulate
+from crank_sim.studies import paper, waterfall
+from crank_sim.studies.campbell import campbell, plot_campbell
+from crank_sim.studies.common import selector
+from crank_sim.studies.response import steady_response
+from crank_sim.studies.tuning import den_hartog, primary_mode, tune_damper, write_params_yaml
+
+#: An isolated 2-DOF absorber problem: pulley inertia on the shaft spring, the flywheel
+#: end held (huge inertia on a rigid driveline), no bending coupling, undamped primary.
+TWO_DOF = {"coupling": False, "I_kL": 10.0, "k_d": 1e9, "c_d": 0.0, "zeta_s": 0.0}
+
+
+@pytest.fixture(scope="module")
+def paper_summary(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper")
+    s = paper.run(Parameters(), out, sweep=(1000.0, 6000.0), duration=4.0, fs=10000.0)
+    return out, s
+
+
+def test_paper_study_writes_pictures_and_summary(paper_summary):
+    out, s = paper_summary
+    for name in ("paper_uncoupled.png", "paper_coupled.png", "summary.json"):
+        assert (out / name).stat().st_size > 1000
+    data = json.loads((out / "summary.json").read_text())
+    assert set(data["cases"]) == {"uncoupled_no_damper", "uncoupled_damper", "coupled_no_damper",
+                                  "coupled_damper"}
+    for case in data["cases"].values():
+        assert case["spectrum_peaks"]["twist"]["amplitude"] > 0
+        assert case["resonance"]["twist"]["receptance"] > 0
+
+
+def test_paper_finding_uncoupled_bending_identical(paper_summary):
+    f = paper_summary[1]["findings"]
+    assert f["uncoupled_bending_spectra_max_rel_diff"] < 1e-6
+    assert f["uncoupled_bending_identical"]
+
+
+def test_paper_finding_coupled_damper_changes_bending(paper_summary):
+    f = paper_summary[1]["findings"]
+    assert f["coupled_tangential_bending_spectra_max_rel_diff"] > 0.01
+    assert f["coupled_damper_changes_bending"]
+    # the radial bending has no coupling term in the paper's equations
+    assert f["coupled_radial_bending_spectra_max_rel_diff"] < 1e-6
+
+
+def test_paper_finding_damper_lowers_torsional_resonance(paper_summary):
+    s = paper_summary[1]
+    f = s["findings"]
+    assert f["damper_lowers_torsional_resonance"]
+    for state in ("uncoupled", "coupled"):
+        assert f["torsional_resonance_peak_ratio"][state] < 0.5
+    assert f["torsional_spectrum_peak_ratio"]["coupled"] < 0.5
+    # the bare coupled shaft resonates at its first torsional mode
+    bare = s["cases"]["coupled_no_damper"]["resonance"]["twist"]["f_hz"]
+    assert bare == pytest.approx(primary_mode(Parameters()).f_n, rel=0.01)
+
+
+def test_steady_state_response_matches_time_simulation():
+    p = Parameters().updated({"fs": 20000.0, "speed_rpm": 3000.0, "load": 1.0})
+    ss = steady_response(p, [3000.0])
+    r = simulate(p, 1.2)
+    cycle = int(round(120.0 / 3000.0 * r.fs))
+    for name in ("twist", "u_t1", "u_n1"):
+        s = selector(r.dofs, name)
+        x = (r.q @ s)[-4 * cycle:]
+        assert np.abs(x - x.mean()).max() == pytest.approx(ss.peak(s)[0], rel=0.01), name
+
+
+def test_campbell_crossings_are_order_lines_meeting_modal_frequencies(tmp_path):
+    p = Parameters()
+    orders = tuple(np.arange(1, 25) / 2.0)
+    data = campbell(p, (750.0, 6500.0), orders)
+    model = assemble(p)
+    freqs = [m.frequency_hz for m in damped_modes(model)]
+    expected = {(k, round(f, 6)) for k in orders for f in freqs if 750 <= 60 * f / k <= 6500}
+    assert {(c.order, round(c.f_hz, 6)) for c in data.crossings} == expected
+    for c in data.crossings:
+        assert c.order * c.rpm / 60.0 == pytest.approx(c.f_hz, rel=1e-12)
+        assert freqs[c.mode - 1] == c.f_hz
+        assert c.excitation == ("torque" if c.order.is_integer() else "pin forces")
+    assert plot_campbell(data, tmp_path / "c.png").stat().st_size > 1000
+
+
+def test_den_hartog_formulas():
+    ratio, zeta = den_hartog(0.25)
+    assert ratio == pytest.approx(0.8)
+    assert zeta == pytest.approx(np.sqrt(0.75 / (8 * 1.25**3)))
+
+
+def test_tune_damper_matches_den_hartog_on_isolated_two_dof():
+    p = Parameters().updated(TWO_DOF)
+    res = tune_damper(p, objective="frf", load_dof="phi_P")
+    mu = res.den_hartog["mu"]
+    assert res.den_hartog["modal_inertia"] == pytest.approx(p["I_kP"], rel=1e-3)
+    assert res.f_ratio == pytest.approx(1.0 / (1.0 + mu), rel=0.02)
+    assert res.peaks_after["twist"] <= res.peaks_start["twist"] * 1.0001
+
+
+def test_tune_damper_reduces_default_engine_torsional_peak(tmp_path):
+    res = tune_damper(Parameters(), "torsional", (1000.0, 6000.0), rpm_step=100.0)
+    assert res.peaks_after["twist"] < 0.95 * res.peaks_before["twist"]
+    # and much better than no damper at all
+    assert res.curves["twist_after"].max() < 0.5 * res.curves["twist_none"].max()
+    path = write_params_yaml(tmp_path / "tuned.yaml", res.tuned, "test")
+    assert set(load_yaml(path)) == {"k_TVD", "c_TVD"}
+    tuned = build_parameters(path)
+    assert tuned["k_TVD"] == pytest.approx(res.tuned["k_TVD"])
+
+
+def test_waterfall_of_run_up_and_of_its_bag(tmp_path):
+    p = Parameters().updated({"fs": 10000.0, "load": 1.0})
+    r = simulate(p, 3.0, sweep=(2000.0, 4000.0))
+    data = waterfall.from_result(r)
+    assert data.rpm.min() >= 1900 and data.rpm.max() <= 4100
+    twist = np.nanmean(data.amplitude["twist"], axis=0)
+    bend = np.nanmean(data.amplitude["u_t1"], axis=0)
+    o = data.orders
+    # summed torque: half orders cancel in the twin; each crank's pin forces keep them
+    assert twist[np.isclose(o, 1.5)][0] < 0.01 * twist[np.isclose(o, 1.0)][0]
+    assert bend[np.isclose(o, 1.5)][0] > 0.05 * bend[np.isclose(o, 1.0)][0]
+    assert waterfall.plot_waterfall(data, tmp_path / "w.png").stat().st_size > 1000
+
+    from crank_sim.bag import write_result_bag
+
+    bag = write_result_bag(r, tmp_path / "run.mcap")
+    from_bag = waterfall.from_bag(bag)
+    assert from_bag.rpm.size > 0
+    s1, s2 = data.summary()["channels"], from_bag.summary()["channels"]
+    assert s2["twist"]["order"] == s1["twist"]["order"]
+    assert s2["twist"]["max_amplitude"] == pytest.approx(s1["twist"]["max_amplitude"], rel=0.05)
+
+
+@pytest.mark.parametrize("command", [["study", "paper"], ["study", "faults"], ["campbell"],
+                                     ["waterfall"], ["tune-damper"]])
+def test_cli_help(command, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([*command, "--help"])
+    assert exc.value.code == 0
+    assert "usage: crank_sim" in capsys.readouterr().out
+
+
+def test_cli_campbell_json(tmp_path, capsys):
+    out = tmp_path / "c.png"
+    assert main(["campbell", "--out", str(out), "--orders", "4,8", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert out.exists()
+    for c in data["crossings"]:
+        assert c["rpm"] == pytest.approx(60.0 * c["f_hz"] / c["order"])
+
+
+def test_cli_tune_damper_writes_params_yaml(tmp_path, capsys):
+    out = tmp_path / "t.yaml"
+    assert main(["tune-damper", "--rpm-range", "2000:6000", "--out", str(out), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert "/**/crank_sim" in out.read_text()
+    assert load_yaml(out)["k_TVD"] == pytest.approx(data["tuned"]["k_TVD"])
+    assert data["peaks_after"]["twist"] < data["peaks_before"]["twist"]
+
+
+@pytest.mark.parametrize("args, text", [
+    (["campbell", "--out", "x.png", "--rpm-range", "1000"], "--rpm-range"),
+    (["campbell", "--out", "x.png", "--orders", "a,b"], "--orders"),
+    (["campbell", "--out", "x.txt"], "--out"),
+    (["tune-damper", "--damper", "none"], "needs a damper"),
+    (["tune-damper", "--load", "2"], "--load"),
+    (["study", "paper", "--out", "d", "--rpm", "-5"], "--rpm"),
+    (["waterfall", "--out", "x.png", "--channels", "foo"], "--channels"),
+    (["study", "faults", "--out", "d", "--aging", "3"], "damper_aging"),
+])
+def test_cli_errors_are_one_line_exit_2(args, text, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("crank_sim: error:") and text in err and err.count("\n") == 1
