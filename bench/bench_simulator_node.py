@@ -265,12 +265,8 @@ def bench(seconds: float, domain: int) -> int:
         j1 = cpu_jiffies()
         misses, gaps = node.pacer.deadline_misses, node.pacer.gaps
         epoch_ns = node.pacer.epoch_ns
-        # keep serving while the helper finishes its window and reports
-        deadline = time.monotonic() + 30.0
-        out = ""
-        while time.monotonic() < deadline and proc.poll() is None:
-            spin_until(ex, time.monotonic() + 0.1)
-        out = proc.communicate(timeout=30)[0]
+        # the helper's window is over: read its report (larger than a pipe buffer)
+        out = proc.communicate(timeout=60)[0]
         floor_stats = json.loads(floor.communicate(timeout=30)[0].strip().splitlines()[-1])
         # baseline: what the executor and the timers cost with nothing to do
         ex.remove_node(node)
@@ -375,9 +371,10 @@ def bench(seconds: float, domain: int) -> int:
     if finite:
         print(f"  total t3-t0: median {np.median(finite):.2f} ms, max {max(finite):.2f} ms over "
               f"{len(finite)} steps")
-    print("  'ramp starts': sample time of the first sample on the new ramp minus the command's "
-          "arrival (wall clock);\n  negative = the ramp starts on samples whose time had "
-          "already passed (the stream runs <= one block behind the clock).")
+    print("  'ramp starts': time of the first sample on the new ramp minus the command's "
+          "arrival (wall clock); negative:\n  the ramp starts on samples whose time had already "
+          "passed (a block goes out after its last sample is due,\n  at the next tick; published "
+          "samples are never rewritten).")
 
     cpu_ok = cpu <= TARGET_CPU
     jit = sub.get("jitter_ms", {}).get("p99", float("inf"))
