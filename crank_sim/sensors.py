@@ -60,20 +60,21 @@ import numpy as np
 from scipy import signal
 
 from crank_sim.parameters import Parameters
+from crank_sim.streams import (  # noqa: F401 - re-exported for the sensor API
+    ACCELEROMETER_COLUMNS,
+    ENCODER_COLUMNS,
+    TOPIC_ACCELEROMETER,
+    TOPIC_ENCODER_IAS,
+)
 
 TWO_PI = 2.0 * np.pi
 CYCLE = 4.0 * np.pi
 RPM = TWO_PI / 60.0  # rad/s per rpm
 
-#: Columns of the encoder stream: time, instantaneous angular speed at the pulley (rpm).
-ENCODER_COLUMNS = ("t", "ias_rpm")
 #: Columns of :attr:`EncoderIAS.last_pulses`: edge time (s, not on a grid), IAS (rpm).
 PULSE_COLUMNS = ("t", "ias_rpm")
-#: Columns of the accelerometer stream: time, acceleration along the sensing direction (m/s^2).
-ACCELEROMETER_COLUMNS = ("t", "accel")
-#: Proposed relative topic names (namespaced like the other streams).
-TOPIC_ENCODER = "sensors/encoder_ias"
-TOPIC_ACCELEROMETER = "sensors/accelerometer"
+#: Stream topics (relative, namespaced like the other streams); defined in streams.py.
+TOPIC_ENCODER = TOPIC_ENCODER_IAS
 
 
 class ModelLike(Protocol):

@@ -44,6 +44,8 @@ TOPIC_SPECTRUM_TRANSVERSE = "spectrum/transverse"
 TOPIC_ORDERS_ANGULAR = "orders/angular"
 TOPIC_ORDERS_TRANSVERSE = "orders/transverse"
 TOPIC_PEAKS = "spectrum/peaks"
+TOPIC_ENCODER_IAS = "sensors/encoder_ias"
+TOPIC_ACCELEROMETER = "sensors/accelerometer"
 #: Absolute topics (not namespaced).
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_CLOCK = "/clock"
@@ -63,6 +65,9 @@ TIME_COLUMN = "t"
 ANGULAR_DOFS = ("phi_L", "phi_P")
 #: Transverse (bending) DOF names, unit m.
 TRANSVERSE_DOFS = ("u_n1", "u_n2", "u_t1", "u_t2")
+#: Sensor streams (crank_sim.sensors), published when enabled: same block layout.
+ENCODER_COLUMNS = (TIME_COLUMN, "ias_rpm")  # instantaneous angular speed at the pulley, rpm
+ACCELEROMETER_COLUMNS = (TIME_COLUMN, "accel")  # bearing acceleration, m/s^2
 
 
 def angular_columns(dofs: tuple[str, ...] | list[str]) -> tuple[str, ...]:

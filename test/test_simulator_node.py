@@ -251,3 +251,25 @@ def test_use_sim_time_follows_an_external_clock(rig):
     epoch_s = rig.epoch[-1] * 1e-9
     assert epoch_s == rig.node.pacer.epoch_ns * 1e-9 and abs(epoch_s - t0) <= 1
     assert abs(epoch_s + t[-1] - (t0 + k / 100)) < 0.1
+
+
+def test_sensor_streams_appear_when_enabled_at_runtime(rig):
+    from crank_sim.streams import TOPIC_ACCELEROMETER, TOPIC_ENCODER_IAS
+
+    got = {TOPIC_ENCODER_IAS: [], TOPIC_ACCELEROMETER: []}
+    for topic, store in got.items():
+        rig.probe.create_subscription(Float64MultiArray, f"/crank/{topic}",
+                                      lambda m, s=store: s.append(msg_to_block(m)), PROBE_QOS)
+    assert rig.spin_until(lambda: len(rig.blocks["angular"]) >= 2)
+    assert not any(got.values())  # off by default
+    res = rig.node.set_parameters([Parameter("encoder_enabled", value=True),
+                                   Parameter("accelerometer_enabled", value=True)])
+    assert all(r.successful for r in res)
+    assert rig.spin_until(lambda: all(len(v) >= 20 for v in got.values()))
+    cols, _ = got[TOPIC_ENCODER_IAS][0]
+    assert cols == ("t", "ias_rpm")
+    assert got[TOPIC_ACCELEROMETER][0][0] == ("t", "accel")
+    ias = np.concatenate([b[:, 1] for _, b in got[TOPIC_ENCODER_IAS][5:]])
+    assert abs(ias.mean() - 1000.0) < 20.0  # the encoder reads the engine speed
+    t = np.concatenate([b[:, 0] for _, b in got[TOPIC_ACCELEROMETER]])
+    assert np.allclose(np.diff(t), 1e-4, rtol=1e-6)  # 10 kHz, continuous

@@ -47,9 +47,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
                 nodes.append(SpectrumNode())
             if args.record:
-                from crank_sim.nodes.recorder_node import RecorderNode
-
                 from crank_sim.bag import BagError
+                from crank_sim.nodes.recorder_node import RecorderNode
 
                 try:
                     recorder = RecorderNode(bag_dir=args.record)

@@ -40,12 +40,15 @@ from crank_sim.nodes.params import declare_spec
 from crank_sim.parameters import PARAMETERS, SPECS, ParameterError, Parameters
 from crank_sim.profiles import PROFILES
 from crank_sim.realtime import NS, SamplePacer, stream_epoch_ns
+from crank_sim.sensors import make_sensors
 from crank_sim.simulation import Block, Simulator
 
 NODE_NAME = "crank_sim"
 WARN_THROTTLE_S = 2.0
 #: Samples kept for the rolling RMS in the status line and diagnostics.
 RMS_WINDOW_S = 0.5
+SENSOR_COLUMNS = {streams.TOPIC_ENCODER_IAS: streams.ENCODER_COLUMNS,
+                  streams.TOPIC_ACCELEROMETER: streams.ACCELEROMETER_COLUMNS}
 #: Blocks per tick in the as-fast-as-possible mode (time_scale 0); < STREAM_QOS depth.
 FAST_BURST_BLOCKS = 25
 
@@ -106,6 +109,8 @@ class SimulatorNode(Node):
         self.pub_epoch.publish(Int64(data=epoch))
         self.pub_clock = (self.create_publisher(ClockMsg, streams.TOPIC_CLOCK, 10)
                           if self._own_clock else None)
+        self._sensor_pubs: dict[str, Any] = {}
+        self._make_sensors()
         self.create_subscription(Float64, streams.TOPIC_CMD_SPEED, self._on_speed, COMMAND_QOS)
         self.create_subscription(Float64, streams.TOPIC_CMD_LOAD, self._on_load, COMMAND_QOS)
 
@@ -215,8 +220,20 @@ class SimulatorNode(Node):
                           (self.pub_transverse, streams.transverse_columns())):
             idx = [dofs.index(c) for c in cols[1:]]
             pub.publish(block_to_msg(cols, np.hstack([t, block.q[:, idx]])))
+        for topic, sensor in self._sensors.items():
+            rows = sensor.process(block)
+            if len(rows):
+                self._sensor_pubs[topic].publish(block_to_msg(SENSOR_COLUMNS[topic], rows))
         self.published_blocks += 1
         self._recent.append(block)
+
+    def _make_sensors(self) -> None:
+        """(Re)create the enabled sensor models and their publishers (same block layout)."""
+        self._sensors = make_sensors(self.params, self.sim.model)
+        for topic in self._sensors:
+            if topic not in self._sensor_pubs:
+                self._sensor_pubs[topic] = self.create_publisher(Float64MultiArray, topic,
+                                                                 STREAM_QOS)
 
     def _apply_profile(self) -> None:
         if self.profile == "none" or self.external_command:
@@ -280,18 +297,23 @@ class SimulatorNode(Node):
         """Apply accepted changes at a block boundary: same state, same sample clock."""
         params = self.params.updated(self._pending)
         commands = {k: v for k, v in self._pending.items() if k in ("speed_rpm", "load")}
-        rebuild = any(SPECS[k].group not in ("run", "node") for k in self._pending)
+        groups = {SPECS[k].group for k in self._pending}
         self._pending = {}
-        if rebuild:
+        if groups - {"run", "node", "sensor"}:
             self.sim.reconfigure(params)
         else:
-            self.sim.params = params  # ramp rates, profile: no re-assembly needed
+            self.sim.params = params  # ramp rates, profile, sensors: no re-assembly needed
+        self.params = params
+        if "sensor" in groups:
+            self._make_sensors()
+        else:
+            for sensor in self._sensors.values():
+                sensor.set_model(self.sim.model)
         if commands:
             self.sim.set_commands(**commands)
         if params["profile"] != self.profile:
             self.profile, self.external_command = params["profile"], False
             self._profile_start = self.sim.time
-        self.params = params
         self.parameter_state = "ok"
         self.get_logger().info("parameters applied; model re-assembled, state and time kept")
 
