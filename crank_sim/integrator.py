@@ -120,6 +120,7 @@ class BlockIntegrator:
             return False
         weight = np.where(upper, 2.0, 1.0)[sel]
         self._pole = np.exp(lam[sel] * self.h)
+        self._power_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._fir = g  # (nodes, modes)
         self._Vinv = vinv[sel]
         self._vinv_b_T = np.hstack([vinv_b.real.T, vinv_b.imag.T])  # (n, 2 modes)
@@ -155,12 +156,39 @@ class BlockIntegrator:
         u = loads @ self._vinv_b_T
         u = u[:, :nm] + 1j * u[:, nm:]  # modal loads on the grid
         w = sum(self._fir[j] * uj for j, uj in self._taps(u, nsteps))
-        z0 = self._Vinv @ self.x
-        z = np.empty((nsteps, nm), dtype=complex)
-        for i in range(nm):  # z[k+1] = pole z[k] + w[k]
+        z = self._recursion(w, self._Vinv @ self.x)
+        return np.hstack([z.real, z.imag]) @ self._out
+
+    def _powers(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(modes using the closed form, pole^0..pole^n, pole^-0..pole^-(n-1)), cached by n."""
+        cached = self._power_cache.get(n)
+        if cached is None:
+            # |pole|^-n <= 1e3 keeps the cumulative-sum form within ~1e-13 relative.
+            fast = (np.abs(self._pole) ** -n <= 1e3) & (n <= 4096)
+            powers = self._pole[fast] ** np.arange(n + 1)[:, None]
+            cached = (fast, powers, 1.0 / powers[:-1])
+            if len(self._power_cache) < 8:
+                self._power_cache[n] = cached
+        return cached
+
+    def _recursion(self, w: np.ndarray, z0: np.ndarray) -> np.ndarray:
+        """z[k] = pole z[k-1] + w[k] with z[-1] = z0, for every mode (columns of w).
+
+        Short blocks (the real-time path) use the closed form
+        ``z[k] = pole^k (cumsum_j pole^-j w[j]) + pole^(k+1) z0`` for all modes at
+        once, where ``|pole|^-N`` stays small enough to keep full precision;
+        long blocks and strongly damped modes use ``scipy.signal.lfilter``.
+        """
+        n, nm = w.shape
+        z = np.empty((n, nm), dtype=complex)
+        fast, powers, inverse = self._powers(n)
+        if fast.any():
+            z[:, fast] = powers[:-1] * np.cumsum(w[:, fast] * inverse, axis=0) + (
+                powers[1:] * z0[fast])
+        for i in np.flatnonzero(~fast):
             z[:, i], _ = signal.lfilter([1.0], [1.0, -self._pole[i]], w[:, i],
                                         zi=[self._pole[i] * z0[i]])
-        return np.hstack([z.real, z.imag]) @ self._out
+        return z
 
     def _step_direct(self, loads: np.ndarray, nsteps: int) -> np.ndarray:
         g = sum(rows @ self.Gamma[j].T for j, rows in self._taps(loads, nsteps))

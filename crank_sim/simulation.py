@@ -55,6 +55,8 @@ class Block:
 def _ramp(x0: float, target: float, rate: float, tau: np.ndarray):
     """Rate-limited ramp from x0 toward target: value, derivative and integral at tau >= 0."""
     delta = target - x0
+    if delta == 0.0:  # holding: the common case, and the cheap one
+        return np.full_like(tau, x0), np.zeros_like(tau), x0 * tau
     t_end = abs(delta) / rate if rate > 0 else 0.0
     slope = np.sign(delta) * rate
     tc = np.minimum(tau, t_end)

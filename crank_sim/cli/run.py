@@ -30,9 +30,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     params = parameters_from_args(args, {"profile": args.profile})  # validated here: exit 2
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from rclpy.parameter import Parameter
 
+    from crank_sim.nodes.executors import make_executor, spin_until_shutdown
     from crank_sim.nodes.simulator_node import SimulatorNode
 
     overrides = [Parameter(k, value=v) for k, v in params.values.items()]
@@ -55,21 +56,21 @@ def cmd_run(args: argparse.Namespace) -> int:
                 except (BagError, OSError) as exc:
                     raise CliError(f"--record '{args.record}': {exc}") from None
                 nodes.append(recorder)
-            executor = SingleThreadedExecutor()
+            executor = make_executor()
             for node in nodes:
                 executor.add_node(node)
             start = time.monotonic()
-            next_status = start
+            status = {"next": start}
+
+            def show_status() -> None:
+                now = time.monotonic()
+                if now >= status["next"]:
+                    line = _status_line(sim, now - start)
+                    print(f"\r{line}" if tty else line, end="" if tty else "\n", flush=True)
+                    status["next"] += STATUS_PERIOD_S if tty else 2 * STATUS_PERIOD_S
+
             try:
-                while rclpy.ok():
-                    elapsed = time.monotonic() - start
-                    if args.duration is not None and elapsed >= args.duration:
-                        break
-                    executor.spin_once(timeout_sec=0.02)
-                    if time.monotonic() >= next_status:
-                        line = _status_line(sim, elapsed)
-                        print(f"\r{line}" if tty else line, end="" if tty else "\n", flush=True)
-                        next_status += STATUS_PERIOD_S if tty else 2 * STATUS_PERIOD_S
+                spin_until_shutdown(executor, duration=args.duration, on_idle=show_status)
             finally:
                 if recorder is not None:
                     recorder.close()

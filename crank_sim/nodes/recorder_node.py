@@ -34,6 +34,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from crank_sim import streams
 from crank_sim.bag.metadata import qos_from_rclpy
 from crank_sim.bag.writer import BagError, BagWriter, Opener, StorageOptions
+from crank_sim.nodes.executors import make_executor, spin_until_shutdown
 
 NODE_NAME = "recorder"
 #: Most messages taken from one subscription per executor callback.
@@ -326,7 +327,9 @@ def main(args: list[str] | None = None) -> int:
     node: RecorderNode | None = None
     try:
         node = RecorderNode()
-        rclpy.spin(node)
+        executor = make_executor()
+        executor.add_node(node)
+        spin_until_shutdown(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except BagError as exc:

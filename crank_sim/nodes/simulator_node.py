@@ -35,6 +35,7 @@ from std_msgs.msg import Float64, Float64MultiArray, Int64
 
 from crank_sim import streams
 from crank_sim.model import assemble
+from crank_sim.nodes.executors import make_executor, spin_until_shutdown
 from crank_sim.nodes.messages import COMMAND_QOS, LATCHED_QOS, STREAM_QOS, block_to_msg
 from crank_sim.nodes.params import declare_spec
 from crank_sim.parameters import PARAMETERS, SPECS, ParameterError, Parameters
@@ -119,10 +120,12 @@ class SimulatorNode(Node):
             steady = Clock(clock_type=ClockType.STEADY_TIME)
             tick = period / self.time_scale if self.time_scale > 0 else 1e-3
             self.create_timer(min(tick, period), self._tick, clock=steady)
-        else:  # ticks at half the block period: a block goes out <= period/2 after it is due
-            self.create_timer(period / 2, self._tick)
-        self.create_timer(1.0 / params["status_rate"], self._publish_status)
-        self.create_timer(1.0 / params["diagnostics_rate"], self._publish_diagnostics)
+        else:
+            self.create_timer(period, self._tick)
+        # Status and diagnostics ride on the tick: fewer timers, less executor overhead.
+        self._status_every = 1.0 / params["status_rate"]
+        self._diag_every = 1.0 / params["diagnostics_rate"]
+        self._next_status = self._next_diag = 0.0
         self._started = False
         self._restart_clock()
         m = self.sim.model
@@ -143,7 +146,9 @@ class SimulatorNode(Node):
         if epoch != self.pacer.epoch_ns and self.published_blocks == 0:
             self.pacer.epoch_ns = epoch
             self.pub_epoch.publish(Int64(data=epoch))
-        start = self.pacer.due_index(now)
+        # Half a block of phase margin: ticks come mid-way between block deadlines,
+        # so timer jitter up to half a period neither delays nor bunches blocks.
+        start = self.pacer.due_index(now) - self.block_samples // 2
         self.sim.index, self.pacer.next_index = start, start + 1
         self._profile_start = self._sim_start = self.sim.time
         self._wall_start = self._last_tick_wall = time.monotonic()
@@ -195,6 +200,13 @@ class SimulatorNode(Node):
                         "stream, counted in /diagnostics)")
                     self.sim.index = self.pacer.next_index - 1
                 self._run_blocks(blocks)
+            wall = time.monotonic()
+            if wall >= self._next_status:
+                self._next_status = max(self._next_status + self._status_every, wall)
+                self._publish_status()
+            if wall >= self._next_diag:
+                self._next_diag = max(self._next_diag + self._diag_every, wall)
+                self._publish_diagnostics()
             if self.pub_clock is not None:
                 if self.time_scale == 0.0:
                     self._sim_clock_ns = self.pacer.epoch_ns + int(self.sim.index * NS // self.fs)
@@ -391,7 +403,9 @@ def main(args: list[str] | None = None) -> int:
     try:
         with rclpy.init(args=args):
             node = SimulatorNode()
-            rclpy.spin(node)
+            executor = make_executor()
+            executor.add_node(node)
+            spin_until_shutdown(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     return 0

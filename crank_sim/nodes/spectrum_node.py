@@ -59,6 +59,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, Float64MultiArray, String
 
+from crank_sim.nodes.executors import make_executor, spin_until_shutdown
 from crank_sim.nodes.messages import SENSOR_QOS, STREAM_QOS, block_to_msg, msg_to_block
 from crank_sim.nodes.params import declare_spec
 from crank_sim.orders import SpeedTrack, StreamAnalyzer
@@ -305,7 +306,9 @@ def main(args: list[str] | None = None) -> int:
     try:
         with rclpy.init(args=args):
             node = SpectrumNode()
-            rclpy.spin(node)
+            executor = make_executor()
+            executor.add_node(node)
+            spin_until_shutdown(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ParameterError as exc:
