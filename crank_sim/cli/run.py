@@ -56,7 +56,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 except (BagError, OSError) as exc:
                     raise CliError(f"--record '{args.record}': {exc}") from None
                 nodes.append(recorder)
-            executor = make_executor()
+            executor = make_executor(kind="single" if recorder is not None else None)
             for node in nodes:
                 executor.add_node(node)
             start = time.monotonic()

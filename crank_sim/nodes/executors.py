@@ -5,6 +5,9 @@ about half the CPU of the ``SingleThreadedExecutor`` per timer tick on these
 machines (a 100 Hz no-op timer: ~5 % against ~10 % of a core), which matters
 for a node meant to run beside bench software. It is the default where the
 installed rclpy has it; ``CRANK_SIM_EXECUTOR=single`` selects the classic one.
+The recorder (raw, serialized subscriptions) uses the classic executor: the
+Kilted EventsExecutor fails on raw subscriptions ("SystemError: null argument
+to internal routine").
 """
 
 from __future__ import annotations

@@ -327,7 +327,7 @@ def main(args: list[str] | None = None) -> int:
     node: RecorderNode | None = None
     try:
         node = RecorderNode()
-        executor = make_executor()
+        executor = make_executor(kind="single")  # raw subscriptions: see nodes/executors.py
         executor.add_node(node)
         spin_until_shutdown(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
