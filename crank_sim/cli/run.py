@@ -11,6 +11,7 @@ from crank_sim.cli.core import add_model_options, parameters_from_args
 from crank_sim.profiles import DEFAULT_PROFILE, PROFILES
 
 STATUS_PERIOD_S = 0.5
+DRAIN_S = 0.3  # s spent delivering in-flight messages to the recorder before closing
 
 
 def _status_line(sim, elapsed: float) -> str:
@@ -71,6 +72,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
             try:
                 spin_until_shutdown(executor, duration=args.duration, on_idle=show_status)
+                if recorder is not None:  # let the last published blocks reach the bag
+                    sim.stop()
+                    spin_until_shutdown(executor, duration=DRAIN_S)
             finally:
                 if recorder is not None:
                     recorder.close()

@@ -119,9 +119,9 @@ class SimulatorNode(Node):
         if self._own_clock:  # paced by the wall, whatever the simulated clock does
             steady = Clock(clock_type=ClockType.STEADY_TIME)
             tick = period / self.time_scale if self.time_scale > 0 else 1e-3
-            self.create_timer(min(tick, period), self._tick, clock=steady)
+            self._timer = self.create_timer(min(tick, period), self._tick, clock=steady)
         else:
-            self.create_timer(period, self._tick)
+            self._timer = self.create_timer(period, self._tick)
         # Status and diagnostics ride on the tick: fewer timers, less executor overhead.
         self._status_every = 1.0 / params["status_rate"]
         self._diag_every = 1.0 / params["diagnostics_rate"]
@@ -211,6 +211,10 @@ class SimulatorNode(Node):
                 if self.time_scale == 0.0:
                     self._sim_clock_ns = self.pacer.epoch_ns + int(self.sim.index * NS // self.fs)
                 self.pub_clock.publish(ClockMsg(clock=_time_msg(self._sim_clock_ns)))
+
+    def stop(self) -> None:
+        """Stop simulating and publishing (the node stays up, e.g. to drain a recorder)."""
+        self._timer.cancel()
 
     def _clock_ns(self) -> int:
         """Now on the clock the stream follows (own simulated clock or the node clock)."""
