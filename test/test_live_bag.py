@@ -34,8 +34,7 @@ def test_live_run_bag_is_complete_and_continuous(tmp_path):
             msg = reader.deserialize(raw, conn.msgtype)
             assert [d.label for d in msg.layout.dim] == ["sample", "t,phi_L,phi_P,phi_TVD"]
             times.append(np.asarray(msg.data).reshape(-1, 4)[:, 0])
-    # every block the simulator published was recorded (it starts before the recorder
-    # subscribes, so allow the first blocks of discovery)
+    # every block the simulator published was recorded
     assert counts["/crank/angular_displacement"] == published, (counts, published)
     assert counts["/crank/transverse_displacement"] == counts["/crank/angular_displacement"]
     assert counts["/crank/time_reference"] == 1 and counts["/diagnostics"] >= 2
