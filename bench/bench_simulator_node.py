@@ -1,8 +1,8 @@
 """Benchmark SimulatorNode in real time: CPU use, block period jitter, command latency (issue 3).
 
 The node runs in this process with default parameters (fs 20 kHz, 10 ms blocks of 200
-samples, time_scale 1) on a private rclpy Context and a SingleThreadedExecutor (ROS
-domain 162 unless --domain, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST). A helper
+samples, time_scale 1) on a private rclpy Context and the executor simulator_node uses (ROS
+domain 162 unless --domain, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; EventsExecutor). A helper
 subprocess (this file with --helper) subscribes to /crank/angular_displacement with
 sensor-data QoS and records the CLOCK_MONOTONIC receive time of every block; it also
 publishes the speed command steps (1000 -> 2000 -> 1000 rpm ..., every 2 s) on
@@ -221,8 +221,8 @@ def bench(seconds: float, domain: int) -> int:
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
 
+    from crank_sim.nodes.executors import make_executor
     from crank_sim.nodes.simulator_node import SimulatorNode
 
     load0 = os.getloadavg()
@@ -232,7 +232,7 @@ def bench(seconds: float, domain: int) -> int:
     probe = Probe(node)
     fs, block = node.fs, node.block_samples
     period = block / fs
-    ex = SingleThreadedExecutor(context=ctx)
+    ex = make_executor(context=ctx)  # what simulator_node's main uses (events by default)
     ex.add_node(node)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, __file__, "--helper", "--domain", str(domain)],
@@ -271,7 +271,7 @@ def bench(seconds: float, domain: int) -> int:
         # baseline: what the executor and the timers cost with nothing to do
         ex.remove_node(node)
         idle_node = rclpy.create_node("bench_idle", context=ctx)
-        rates = (2.0 / period, node.params["status_rate"], node.params["diagnostics_rate"])
+        rates = (1.0 / period,)  # the node's single tick timer (status rides on it)
         for rate in rates:
             idle_node.create_timer(1.0 / rate, lambda: None)
         ex.add_node(idle_node)
