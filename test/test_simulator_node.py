@@ -273,3 +273,39 @@ def test_sensor_streams_appear_when_enabled_at_runtime(rig):
     assert abs(ias.mean() - 1000.0) < 20.0  # the encoder reads the engine speed
     t = np.concatenate([b[:, 0] for _, b in got[TOPIC_ACCELEROMETER]])
     assert np.allclose(np.diff(t), 1e-4, rtol=1e-6)  # 10 kHz, continuous
+
+
+def test_params_file_is_loaded_with_the_documented_key(tmp_path):
+    cfg = tmp_path / "p.yaml"
+    text = (ROOT / "config" / "twinair.yaml").read_text()
+    cfg.write_text(text.replace("k_d: 5.0e3", "k_d: 7.5e3").replace("damper: rubber",
+                                                                  "damper: wideband"))
+    ctx = rclpy.context.Context()
+    rclpy.init(args=["--ros-args", "--params-file", str(cfg)], context=ctx,
+               domain_id=next(_domains))
+    try:
+        node = SimulatorNode(context=ctx)
+        assert node.get_parameter("k_d").value == 7500.0
+        assert node.sim.model.dofs[-1] == "phi_TVD2" and node.parameter_state == "ok"
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_console_script_sigterm_and_broken_params_file(tmp_path):
+    env = dict(os.environ, ROS_DOMAIN_ID="130", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    cmd = [sys.executable, "-m", "crank_sim.nodes.simulator_node", "--ros-args"]
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("/**/crank_sim:\n  ros__parameters:\n    k_d: [unclosed\n")
+    res = subprocess.run(cmd + ["--params-file", str(broken)], env=env, capture_output=True,
+                         text=True, timeout=30)
+    assert res.returncode == 2 and "simulator_node: error:" in res.stderr
+    assert "Traceback" not in res.stderr
+    proc = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        assert "simulating 7 DOF" in proc.stderr.readline()
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        proc.kill()

@@ -48,3 +48,42 @@ def spin_until_shutdown(executor: Executor, context=None, duration: float | None
         executor.spin_once(timeout_sec=0.05)
         if on_idle is not None:
             on_idle()
+
+
+def node_main(name: str, make_node, args: list[str] | None = None, kind: str | None = None,
+              user_errors: tuple[type[BaseException], ...] = ()) -> int:
+    """The console-script ``main`` of a node: init, spin until SIGINT/SIGTERM, clean up.
+
+    A params file rcl cannot parse, or an error in ``user_errors`` raised while
+    building the node, is one line ``<name>: error: ...`` and exit code 2. The
+    node's ``close()`` (if any) runs in ``finally``, after the context is down,
+    so it must not publish.
+    """
+    import sys
+
+    from rclpy.executors import ExternalShutdownException
+
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # rclpy's RCLError: e.g. a params file with broken YAML
+        print(f"{name}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+    node = None
+    try:
+        node = make_node()
+        executor = make_executor(kind=kind)
+        executor.add_node(node)
+        spin_until_shutdown(executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except user_errors as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

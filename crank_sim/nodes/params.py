@@ -44,12 +44,12 @@ def declare_spec(node, spec: ParamSpec) -> tuple[Any, str | None]:
     try:
         value = node.declare_parameter(spec.name, spec.default, descriptor(spec)).value
         return spec.check(value), None
-    except (InvalidParameterValueException, InvalidParameterTypeException,
-            ParameterError) as exc:
-        reason = str(exc).strip().replace("\n", " ")
+    except ParameterError as exc:  # our own check: the message names key and range
+        message = str(exc)
+    except (InvalidParameterValueException, InvalidParameterTypeException):
+        message = f"parameter '{spec.name}': override refused; allowed {spec.range_text()}"
     if node.has_parameter(spec.name):
         node.set_parameters([Parameter(spec.name, value=spec.default)])
     else:
         node.declare_parameter(spec.name, spec.default, descriptor(spec), ignore_override=True)
-    return spec.default, (f"parameter '{spec.name}': override refused ({reason}); "
-                          f"allowed {spec.range_text()}; using the default {spec.default!r}")
+    return spec.default, f"{message}; using the default {spec.default!r}"

@@ -22,11 +22,9 @@ from collections.abc import Callable
 from datetime import datetime
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -34,7 +32,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from crank_sim import streams
 from crank_sim.bag.metadata import qos_from_rclpy
 from crank_sim.bag.writer import BagError, BagWriter, Opener, StorageOptions
-from crank_sim.nodes.executors import make_executor, spin_until_shutdown
+from crank_sim.nodes.executors import node_main
 
 NODE_NAME = "recorder"
 #: Most messages taken from one subscription per executor callback.
@@ -322,25 +320,9 @@ class RecorderNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Console script ``recorder_node``; SIGINT/SIGTERM finish the bag."""
-    rclpy.init(args=args)
-    node: RecorderNode | None = None
-    try:
-        node = RecorderNode()
-        executor = make_executor(kind="single")  # raw subscriptions: see nodes/executors.py
-        executor.add_node(node)
-        spin_until_shutdown(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except BagError as exc:
-        print(f"recorder_node: error: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Console script ``recorder_node``; SIGINT/SIGTERM finish the bag (raw
+    subscriptions need the classic executor, see nodes/executors.py)."""
+    return node_main("recorder_node", RecorderNode, args, kind="single", user_errors=(BagError,))
 
 
 if __name__ == "__main__":

@@ -22,12 +22,10 @@ from collections import deque
 from typing import Any
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -35,7 +33,7 @@ from std_msgs.msg import Float64, Float64MultiArray, Int64
 
 from crank_sim import streams
 from crank_sim.model import assemble
-from crank_sim.nodes.executors import make_executor, spin_until_shutdown
+from crank_sim.nodes.executors import node_main
 from crank_sim.nodes.messages import COMMAND_QOS, LATCHED_QOS, STREAM_QOS, block_to_msg
 from crank_sim.nodes.params import declare_spec
 from crank_sim.parameters import PARAMETERS, SPECS, ParameterError, Parameters
@@ -187,10 +185,10 @@ class SimulatorNode(Node):
                     if time.perf_counter() > deadline:
                         break
             else:
-                if self._own_clock:
+                if self._own_clock:  # our clock: after a stall it slows down, never skips
                     wall = time.monotonic()
-                    self._sim_clock_ns += int((wall - self._last_tick_wall) * self.time_scale
-                                              * NS)
+                    step = (wall - self._last_tick_wall) * self.time_scale
+                    self._sim_clock_ns += int(min(step, 0.5 * self.params["max_catch_up"]) * NS)
                     self._last_tick_wall = wall
                 blocks, skipped = self.pacer.plan(self._clock_ns())
                 if skipped:
@@ -404,15 +402,7 @@ def _time_msg(ns: int) -> Time:
 
 def main(args: list[str] | None = None) -> int:
     """Console script ``simulator_node``: spin until SIGINT/SIGTERM."""
-    try:
-        with rclpy.init(args=args):
-            node = SimulatorNode()
-            executor = make_executor()
-            executor.add_node(node)
-            spin_until_shutdown(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    return 0
+    return node_main("simulator_node", SimulatorNode, args)
 
 
 if __name__ == "__main__":

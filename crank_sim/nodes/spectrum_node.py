@@ -52,14 +52,12 @@ from itertools import groupby
 from typing import Any
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, Float64MultiArray, String
 
-from crank_sim.nodes.executors import make_executor, spin_until_shutdown
+from crank_sim.nodes.executors import node_main
 from crank_sim.nodes.messages import SENSOR_QOS, STREAM_QOS, block_to_msg, msg_to_block
 from crank_sim.nodes.params import declare_spec
 from crank_sim.orders import SpeedTrack, StreamAnalyzer
@@ -302,19 +300,8 @@ class SpectrumNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Console script ``spectrum_node``: spin until SIGINT/SIGTERM; exit 2 on a bad parameter."""
-    try:
-        with rclpy.init(args=args):
-            node = SpectrumNode()
-            executor = make_executor()
-            executor.add_node(node)
-            spin_until_shutdown(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ParameterError as exc:
-        print(f"spectrum_node: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    """Console script ``spectrum_node``: spin until SIGINT/SIGTERM."""
+    return node_main("spectrum_node", SpectrumNode, args, user_errors=(ParameterError,))
 
 
 if __name__ == "__main__":
