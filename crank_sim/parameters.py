@@ -239,6 +239,20 @@ ROS_BUILTIN_KEYS = ("use_sim_time", "start_type_description_service")
 SPECS: dict[str, ParamSpec] = {p.name: p for p in PARAMETERS}
 
 
+def check_values(specs: Mapping[str, ParamSpec], values: Mapping[str, Any]) -> dict[str, Any]:
+    """``values`` converted and range-checked against ``specs``.
+
+    Raises ParameterError naming the key: unknown keys, wrong types, out of range.
+    """
+    out = {}
+    for key, value in values.items():
+        spec = specs.get(key)
+        if spec is None:
+            raise ParameterError(f"unknown parameter '{key}'; known: {', '.join(sorted(specs))}")
+        out[key] = spec.check(value)
+    return out
+
+
 @dataclass
 class Parameters:
     """A validated set of values for every key of :data:`PARAMETERS`."""
@@ -250,15 +264,7 @@ class Parameters:
 
     def updated(self, changes: Mapping[str, Any]) -> Parameters:
         """Return a copy with ``changes`` applied; raises ParameterError naming the key."""
-        new = dict(self.values)
-        for key, value in changes.items():
-            spec = SPECS.get(key)
-            if spec is None:
-                raise ParameterError(
-                    f"unknown parameter '{key}'; known: {', '.join(sorted(SPECS))}"
-                )
-            new[key] = spec.check(value)
-        return Parameters(new)
+        return Parameters({**self.values, **check_values(SPECS, changes)})
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.values)

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from crank_sim import parameters
 from crank_sim.orders import AnalyzerSettings, OrderConfig
 from crank_sim.parameters import ParameterError, ParamSpec
 from crank_sim.spectrum import AVERAGING, SCALINGS, WINDOWS, SpectrumConfig
@@ -66,15 +67,7 @@ def defaults() -> dict[str, Any]:
 
 def check_values(values: Mapping[str, Any]) -> dict[str, Any]:
     """Return ``values`` converted and range-checked; raises ParameterError naming the key."""
-    out = {}
-    for key, value in values.items():
-        spec = SPECTRUM_SPECS.get(key)
-        if spec is None:
-            raise ParameterError(
-                f"unknown parameter '{key}'; known: {', '.join(sorted(SPECTRUM_SPECS))}"
-            )
-        out[key] = spec.check(value)
-    return out
+    return parameters.check_values(SPECTRUM_SPECS, values)
 
 
 def build_settings(values: Mapping[str, Any]) -> AnalyzerSettings:
