@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from fakes import FullDisk
 from mcap.reader import NonSeekingReader, make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
@@ -321,38 +322,6 @@ def test_unwritable_directory(tmp_path: Path) -> None:
         finally:
             ro.chmod(0o700)
     assert cli_main(["bag", "info", str(tmp_path / "missing")]) == 2
-
-
-class FullDisk:
-    """File object that fails with ENOSPC once ``limit`` bytes have been written."""
-
-    def __init__(self, path: Path, limit: int) -> None:
-        self._fh = open(path, "xb")  # noqa: SIM115
-        self._limit = limit
-        self.written = 0
-
-    def write(self, data: bytes) -> int:
-        if self.written + len(data) > self._limit:
-            room = self._limit - self.written
-            if room > 0:  # a short write, then the disk is full
-                self._fh.write(bytes(data[:room]))
-                self.written += room
-            self._fh.flush()
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        self.written += len(data)
-        return self._fh.write(data)
-
-    def tell(self) -> int:
-        return self.written
-
-    def flush(self) -> None:
-        self._fh.flush()
-
-    def fileno(self) -> int:
-        return self._fh.fileno()
-
-    def close(self) -> None:
-        self._fh.close()
 
 
 def test_enospc_midway_keeps_what_was_written(tmp_path: Path) -> None:

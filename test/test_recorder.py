@@ -7,7 +7,6 @@ ROS_DOMAIN_ID each (141..146), discovery on localhost only. Bags are read back w
 
 from __future__ import annotations
 
-import errno
 import os
 import signal
 import subprocess
@@ -23,6 +22,7 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from fakes import FullDisk
 from mcap.reader import make_reader  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
@@ -198,34 +198,6 @@ def test_refuses_existing_bag(ctx: Context, tmp_path: Path) -> None:
     with pytest.raises(BagExistsError):
         RecorderNode(bag_dir=str(tmp_path / "old"), context=ctx)
     assert (tmp_path / "old" / "old_0.mcap").read_bytes() == b"precious"
-
-
-class FullDisk:
-    """Storage file that fails with ENOSPC after ``limit`` bytes."""
-
-    def __init__(self, path: Path, limit: int) -> None:
-        self._fh = open(path, "xb")  # noqa: SIM115
-        self._limit = limit
-        self._n = 0
-
-    def write(self, data: bytes) -> int:
-        if self._n + len(data) > self._limit:
-            self._fh.flush()
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        self._n += len(data)
-        return self._fh.write(data)
-
-    def tell(self) -> int:
-        return self._n
-
-    def flush(self) -> None:
-        self._fh.flush()
-
-    def fileno(self) -> int:
-        return self._fh.fileno()
-
-    def close(self) -> None:
-        self._fh.close()
 
 
 def test_disk_full_reported_in_diagnostics(ctx: Context, tmp_path: Path) -> None:
