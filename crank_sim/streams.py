@@ -68,6 +68,8 @@ TRANSVERSE_DOFS = ("u_n1", "u_n2", "u_t1", "u_t2")
 #: Sensor streams (crank_sim.sensors), published when enabled: same block layout.
 ENCODER_COLUMNS = (TIME_COLUMN, "ias_rpm")  # instantaneous angular speed at the pulley, rpm
 ACCELEROMETER_COLUMNS = (TIME_COLUMN, "accel")  # bearing acceleration, m/s^2
+#: Sensor topic -> its columns.
+SENSOR_COLUMNS = {TOPIC_ENCODER_IAS: ENCODER_COLUMNS, TOPIC_ACCELEROMETER: ACCELEROMETER_COLUMNS}
 
 
 def angular_columns(dofs: tuple[str, ...] | list[str]) -> tuple[str, ...]:

@@ -142,3 +142,20 @@ def test_every_command_has_help():
     for cmd in ("modes", "simulate"):
         res = run_cli(cmd, "--help")
         assert res.returncode == 0 and "usage:" in res.stdout
+
+
+def test_simulate_bag_carries_enabled_sensor_streams(tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    out = tmp_path / "run"
+    assert main(["simulate", "--duration", "0.5", "--rpm", "2000", "--out", str(out),
+                 "--set", "encoder_enabled=true", "--set", "accelerometer_enabled=true"]) == 0
+    with AnyReader([out]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts["/crank/angular_displacement"] == 50
+    assert counts["/crank/sensors/encoder_ias"] == 50
+    assert counts["/crank/sensors/accelerometer"] == 50
+    plain = tmp_path / "plain"
+    assert main(["simulate", "--duration", "0.1", "--out", str(plain)]) == 0
+    with AnyReader([plain]) as reader:
+        assert not any("sensors" in c.topic for c in reader.connections)

@@ -54,6 +54,7 @@ def write_result_bag(
     codec: Codec | None = None,
     custom_data: dict[str, str] | None = None,
     opener: Opener | None = None,
+    extra_streams: dict[str, tuple[tuple[str, ...], np.ndarray]] | None = None,
 ) -> Path:
     """Write ``result`` to a bag directory, or to one MCAP file if ``out_path`` ends in ``.mcap``.
 
@@ -62,7 +63,10 @@ def write_result_bag(
     ``speed_rpm`` and ``load`` (Float64 at ``status_rate`` Hz, on the grid k / rate),
     ``time_reference`` (Int64 = epoch_ns, once at the first sample). ``options``, ``opener``:
     see :class:`~crank_sim.bag.writer.BagWriter`; ``codec``: CDR backend (default: rclpy if
-    it imports, else rosbags). Returns the path.
+    it imports, else rosbags). ``extra_streams``: more block streams, relative topic ->
+    (columns with ``t`` first, rows), e.g. the sensor streams; each block message carries
+    the rows whose ``t`` falls in that displacement block, as the live node publishes
+    them. Returns the path.
     """
     if block_samples < 1:
         raise ValueError(f"block_samples must be >= 1, got {block_samples}")
@@ -108,6 +112,11 @@ def write_result_bag(
         bag.add_topic(topics["tr"], ft, offered_qos_profiles=[sq])
         bag.add_topic(topics["rpm"], streams.TYPE_FLOAT64, offered_qos_profiles=[sq])
         bag.add_topic(topics["load"], streams.TYPE_FLOAT64, offered_qos_profiles=[sq])
+        extra = {_topic(namespace, name): (tuple(cols), np.asarray(rows, dtype=np.float64))
+                 for name, (cols, rows) in (extra_streams or {}).items()}
+        for name in extra:
+            bag.add_topic(name, ft, offered_qos_profiles=[sq])
+        t_prev = -np.inf
 
         t0 = stamp(t[0])
         bag.write(topics["ref"], codec.encode_int64(epoch_ns), t0, t0)
@@ -132,6 +141,11 @@ def write_result_bag(
             tr = np.hstack([tt, q[start:stop][:, tr_idx]])
             bag.write(topics["ang"], codec.encode_block(ang_cols, ang), ts_block, ts_block)
             bag.write(topics["tr"], codec.encode_block(tr_cols, tr), ts_block, ts_block)
+            for name, (cols, rows) in extra.items():
+                part = rows[(rows[:, 0] > t_prev) & (rows[:, 0] <= t_last + 1e-12)]
+                if len(part):
+                    bag.write(name, codec.encode_block(cols, part), ts_block, ts_block)
+            t_prev = t_last + 1e-12
     except BaseException:
         bag.close()
         raise

@@ -142,7 +142,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             from crank_sim.bag import BagError, write_result_bag
 
             try:
-                write_result_bag(result, out)
+                write_result_bag(result, out, extra_streams=sensor_streams(params, result))
             except BagError as exc:  # existing non-empty bag, disk full, ...
                 raise CliError(f"--out '{out}': {exc}") from None
     except OSError as exc:
@@ -160,6 +160,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"wrote {out}: {summary['samples']} samples at {result.fs:g} Hz, "
               f"real-time factor {result.real_time_factor:.0f}")
     return 0
+
+
+def sensor_streams(params: Parameters, result) -> dict:
+    """The enabled sensor streams of a batch run: topic -> (columns, rows)."""
+    from crank_sim.model import assemble
+    from crank_sim.sensors import make_sensors, result_blocks
+    from crank_sim.streams import SENSOR_COLUMNS
+
+    sensors = make_sensors(params, assemble(params))
+    out = {}
+    for topic, sensor in sensors.items():
+        rows = [sensor.process(b) for b in result_blocks(result)]
+        out[topic] = (SENSOR_COLUMNS[topic], np.vstack([r for r in rows if len(r)]))
+    return out
 
 
 def _bag_writer_available() -> bool:

@@ -46,8 +46,6 @@ NODE_NAME = "crank_sim"
 WARN_THROTTLE_S = 2.0
 #: Samples kept for the rolling RMS in the status line and diagnostics.
 RMS_WINDOW_S = 0.5
-SENSOR_COLUMNS = {streams.TOPIC_ENCODER_IAS: streams.ENCODER_COLUMNS,
-                  streams.TOPIC_ACCELEROMETER: streams.ACCELEROMETER_COLUMNS}
 #: Blocks per tick in the as-fast-as-possible mode (time_scale 0); < STREAM_QOS depth.
 FAST_BURST_BLOCKS = 25
 
@@ -237,7 +235,7 @@ class SimulatorNode(Node):
         for topic, sensor in self._sensors.items():
             rows = sensor.process(block)
             if len(rows):
-                self._sensor_pubs[topic].publish(block_to_msg(SENSOR_COLUMNS[topic], rows))
+                self._sensor_pubs[topic].publish(block_to_msg(streams.SENSOR_COLUMNS[topic], rows))
         self.published_blocks += 1
         self._recent.append(block)
 
