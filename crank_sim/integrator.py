@@ -164,7 +164,8 @@ class BlockIntegrator:
         cached = self._power_cache.get(n)
         if cached is None:
             # |pole|^-n <= 1e3 keeps the cumulative-sum form within ~1e-13 relative.
-            fast = (np.abs(self._pole) ** -n <= 1e3) & (n <= 4096)
+            with np.errstate(divide="ignore", over="ignore"):  # pole ~ 0: lfilter path
+                fast = (np.abs(self._pole) ** -float(n) <= 1e3) & (n <= 4096)
             powers = self._pole[fast] ** np.arange(n + 1)[:, None]
             cached = (fast, powers, 1.0 / powers[:-1])
             if len(self._power_cache) < 8:

@@ -198,6 +198,11 @@ def assemble(
         _tie(C, i, iP, c_ring)
 
     if boundary == "driveline":
+        if p["k_d"] <= 0.0:
+            raise ParameterError(
+                "k_d = 0 with boundary 'driveline' leaves the crankshaft free to drift away "
+                "from the dynamometer; set k_d > 0 (allowed (0, 1e+09] N m/rad) or use "
+                "boundary 'free'")
         K[iL, iL] += p["k_d"]
         C[iL, iL] += p["c_d"]
 
