@@ -18,6 +18,7 @@
   <depend>diagnostic_msgs</depend>
   <depend>rosgraph_msgs</depend>
   <depend>builtin_interfaces</depend>
+  <depend>rcl_interfaces</depend>
 
   <!-- Used by launch/crank_sim.launch.py on a full ROS install -->
   <exec_depend>ament_index_python</exec_depend>
@@ -30,14 +31,15 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
 
-  <!-- MCAP writer/reader. These rosdep keys may not resolve on every distro:
-       pip installs them (pip install mcap mcap-ros2-support, pinned in
+  <!-- MCAP container and CDR without rclpy. These rosdep keys may not resolve on
+       every distro: pip installs them (pip install mcap rosbags, pinned in
        requirements.txt); run rosdep with
-       skip-keys "python3-mcap python3-mcap-ros2-support" if it complains. -->
+       skip-keys "python3-mcap python3-rosbags python3-mcap-ros2-support". -->
   <exec_depend>python3-mcap</exec_depend>
-  <exec_depend>python3-mcap-ros2-support</exec_depend>
+  <exec_depend>python3-rosbags</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-mcap-ros2-support</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -16,7 +16,7 @@ setup(
         ("share/" + package_name + "/config", sorted(glob("config/*.yaml"))),
         ("share/" + package_name + "/launch", sorted(glob("launch/*.launch.py"))),
     ],
-    python_requires=">=3.10",
+    python_requires=">=3.11",
     # rclpy and the ROS message packages are not listed: they come from a ROS 2
     # install (colcon) or from the pinned ros-* wheels in requirements.txt.
     install_requires=[
@@ -25,14 +25,14 @@ setup(
         "pyyaml",
         "matplotlib",
         "mcap",
-        "mcap-ros2-support",
+        "rosbags",  # CDR without rclpy (batch bags), and bag reading
     ],
     zip_safe=True,
     maintainer="crank_sim maintainers",
     maintainer_email="crank_sim@example.com",
     description="Real-time coupled bending-torsional crankshaft vibration simulator",
     license="Apache-2.0",
-    tests_require=["pytest"],
+    tests_require=["pytest", "mcap-ros2-support"],
     entry_points={
         "console_scripts": [
             "crank_sim = crank_sim.cli:main",

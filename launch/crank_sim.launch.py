@@ -47,8 +47,9 @@ def generate_launch_description():
             ),
             DeclareLaunchArgument(
                 "bag_dir",
-                default_value="crank_bag",
-                description="Output bag directory for the recorder node",
+                default_value="",
+                description="Output bag directory for the recorder node "
+                "(default: a new crank_bag_<date>-<time>)",
             ),
             Node(
                 package="crank_sim",
@@ -62,7 +63,7 @@ def generate_launch_description():
             Node(
                 package="crank_sim",
                 executable="spectrum_node",
-                name="spectrum",
+                name="spectrum_node",
                 namespace=NAMESPACE,
                 output="screen",
                 emulate_tty=True,

@@ -31,9 +31,15 @@ def find_epoch_ns(path: str | os.PathLike[str], topic: str, codec: Codec) -> int
         t for t, ty in types.items()
         if t.endswith("/" + streams.TOPIC_TIME_REFERENCE) and ty == streams.TYPE_INT64
     ]
+    # the last reference logged at or before the stream's first block (a node that
+    # restarts publishes a new epoch; the one in force is the latest before the data)
+    first = next(iter(iter_messages(path, [topic])), None)
+    epoch = None
     for m in iter_messages(path, refs[:1]):
-        return int(codec.decode(m.type, m.data).data)
-    return None
+        if epoch is not None and first is not None and m.log_time > first.log_time:
+            break
+        epoch = int(codec.decode(m.type, m.data).data)
+    return epoch
 
 
 def read_topic(

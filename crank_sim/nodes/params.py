@@ -17,7 +17,8 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     then enforces type and range and names both in the refusal reason.
     """
     unit = f" [{spec.unit}]" if spec.unit else ""
-    d = ParameterDescriptor(description=f"{spec.description}{unit}",
+    fixed = "" if spec.runtime else " (fixed while running: restart to change)"
+    d = ParameterDescriptor(description=f"{spec.description}{unit}{fixed}",
                             additional_constraints=f"allowed {spec.range_text()}")
     if spec.kind is int:
         d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi), step=1)]
@@ -26,6 +27,25 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
                                                      to_value=float(spec.hi), step=0.0)]
         d.dynamic_typing = True
     return d
+
+
+def coerce_types(node, specs: dict[str, ParamSpec], names) -> None:
+    """Store accepted values in their declared type (an int set on a double becomes a double).
+
+    Call outside the set-parameters callbacks (e.g. from a timer); the re-set is a no-op
+    for the node's own bookkeeping because the value is unchanged.
+    """
+    from rclpy.parameter import Parameter
+
+    fixes = []
+    for name in names:
+        spec = specs.get(name)
+        if spec is not None and node.has_parameter(name):
+            value = node.get_parameter(name).value
+            if spec.kind is float and isinstance(value, int) and not isinstance(value, bool):
+                fixes.append(Parameter(name, value=float(value)))
+    if fixes:
+        node.set_parameters(fixes)
 
 
 def declare_spec(node, spec: ParamSpec) -> tuple[Any, str | None]:
@@ -43,7 +63,10 @@ def declare_spec(node, spec: ParamSpec) -> tuple[Any, str | None]:
 
     try:
         value = node.declare_parameter(spec.name, spec.default, descriptor(spec)).value
-        return spec.check(value), None
+        checked = spec.check(value)
+        if type(value) is not type(checked):  # e.g. 5000 for a double: store 5000.0
+            node.set_parameters([Parameter(spec.name, value=checked)])
+        return checked, None
     except ParameterError as exc:  # our own check: the message names key and range
         message = str(exc)
     except (InvalidParameterValueException, InvalidParameterTypeException):

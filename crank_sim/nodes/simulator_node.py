@@ -35,7 +35,7 @@ from crank_sim import streams
 from crank_sim.model import assemble
 from crank_sim.nodes.executors import node_main
 from crank_sim.nodes.messages import COMMAND_QOS, LATCHED_QOS, STREAM_QOS, block_to_msg
-from crank_sim.nodes.params import declare_spec
+from crank_sim.nodes.params import coerce_types, declare_spec
 from crank_sim.parameters import PARAMETERS, SPECS, ParameterError, Parameters
 from crank_sim.profiles import PROFILES
 from crank_sim.realtime import NS, SamplePacer, stream_epoch_ns
@@ -103,7 +103,6 @@ class SimulatorNode(Node):
         self.pub_load = self.create_publisher(Float64, streams.TOPIC_LOAD, STREAM_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, streams.TOPIC_DIAGNOSTICS, 10)
         self.pub_epoch = self.create_publisher(Int64, streams.TOPIC_TIME_REFERENCE, LATCHED_QOS)
-        self.pub_epoch.publish(Int64(data=epoch))
         self.pub_clock = (self.create_publisher(ClockMsg, streams.TOPIC_CLOCK, 10)
                           if self._own_clock else None)
         self._sensor_pubs: dict[str, Any] = {}
@@ -122,7 +121,7 @@ class SimulatorNode(Node):
         self._status_every = 1.0 / params["status_rate"]
         self._diag_every = 1.0 / params["diagnostics_rate"]
         self._next_status = self._next_diag = 0.0
-        self._started = False
+        self._started = self._epoch_published = False
         self._restart_clock()
         m = self.sim.model
         self.get_logger().info(
@@ -134,14 +133,14 @@ class SimulatorNode(Node):
     def _restart_clock(self) -> None:
         """Put the next sample at 'now' (set-up took time; that is no lag to catch up).
 
-        Before the first block the epoch may still move (with use_sim_time the
-        clock reads 0 until /clock arrives); the latched time reference follows.
+        The stream epoch is fixed and published (latched) once, at the first tick:
+        with use_sim_time the clock reads 0 until /clock arrives.
         """
         now = self._clock_ns()
-        epoch = stream_epoch_ns(now)
-        if epoch != self.pacer.epoch_ns and self.published_blocks == 0:
-            self.pacer.epoch_ns = epoch
-            self.pub_epoch.publish(Int64(data=epoch))
+        if self._started and not self._epoch_published:  # fixed once, at the first tick
+            self.pacer.epoch_ns = stream_epoch_ns(now)
+            self.pub_epoch.publish(Int64(data=self.pacer.epoch_ns))
+            self._epoch_published = True
         # Half a block of phase margin: ticks come mid-way between block deadlines,
         # so timer jitter up to half a period neither delays nor bunches blocks.
         start = self.pacer.due_index(now) - self.block_samples // 2
@@ -307,6 +306,7 @@ class SimulatorNode(Node):
 
     def _reconfigure(self) -> None:
         """Apply accepted changes at a block boundary: same state, same sample clock."""
+        coerce_types(self, SPECS, list(self._pending))  # queues nothing new: same values
         params = self.params.updated(self._pending)
         commands = {k: v for k, v in self._pending.items() if k in ("speed_rpm", "load")}
         groups = {SPECS[k].group for k in self._pending}
