@@ -169,8 +169,11 @@ class Simulator:
         return y.copy(), yd.copy()
 
     def _set_state(self, q: np.ndarray, qd: np.ndarray) -> None:
-        if self._P is not None:  # least squares onto the complement (M-orthogonal basis)
-            q, qd = (np.linalg.lstsq(self._P, v, rcond=None)[0] for v in (q, qd))
+        if self._P is not None:
+            # Remove the rigid rotation along r (M-orthogonally, the complement's metric),
+            # then take coordinates in the orthonormal basis P of that complement.
+            r = self.model.rigid
+            q, qd = (self._P.T @ (v - r * (self._mr @ v) / (self._mr @ r)) for v in (q, qd))
         self.integrator.set_state(q, qd)
 
     def _set_static_state(self, omega: float, load: float) -> None:
@@ -179,8 +182,12 @@ class Simulator:
         kin = _Kinematics(theta, np.full_like(theta, omega), np.zeros_like(theta),
                           np.full_like(theta, load))
         q_mean = self.loads(kin).mean(axis=0)
-        k = self.model.K
-        q0 = np.linalg.lstsq(k, q_mean, rcond=None)[0]
+        if self._P is not None:  # solve in the complement: (P'KP) y = P'Q
+            P = self._P
+            y = np.linalg.lstsq(P.T @ self.model.K @ P, P.T @ q_mean, rcond=None)[0]
+            self.integrator.set_state(y, np.zeros_like(y))
+            return
+        q0 = np.linalg.lstsq(self.model.K, q_mean, rcond=None)[0]
         self._set_state(q0, np.zeros_like(q0))
 
     @property

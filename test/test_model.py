@@ -30,9 +30,17 @@ def test_matrices_symmetric_and_definite(damper, coupling, boundary):
 
 
 def test_stiffness_is_paper_matrix_in_shaft_coordinates():
-    """K restricted to the shaft equals T' K_s T written out by hand (paper eq. 2)."""
+    """K restricted to the shaft equals T' K_s T with K_s written out here (MODEL.md, eq. 2)."""
     m = assemble(P, damper="none", boundary="free")
-    ks = shaft_stiffness_matrix(P)
+    p = P
+    ks = np.array([  # written from MODEL.md, not taken from the code under test
+        [p["k_nn11"], -p["k_nn12"], 0, 0, 0],
+        [-p["k_nn12"], p["k_nn22"], 0, 0, 0],
+        [0, 0, p["k_tt11"], -p["k_tt12"], p["k_t1th"]],
+        [0, 0, -p["k_tt12"], p["k_tt22"], p["k_t2th"]],
+        [0, 0, p["k_t1th"], p["k_t2th"], p["k_thth"]],
+    ])
+    np.testing.assert_array_equal(shaft_stiffness_matrix(P), ks)
     # q = (u_n1, u_n2, phi_L, u_t1, u_t2, phi_P); twist = phi_L - phi_P
     q = np.random.default_rng(1).normal(size=6)
     s = np.array([q[0], q[1], q[3], q[4], q[2] - q[5]])
@@ -176,3 +184,37 @@ def test_den_hartog_on_the_assembled_rubber_damper():
     assert best == pytest.approx(np.sqrt(1 + 2 / mu), rel=0.03)
     assert min(peak(f_opt * 1.04, z_opt), peak(f_opt * 0.96, z_opt),
                peak(f_opt, 1.4 * z_opt), peak(f_opt, 0.7 * z_opt)) > best
+
+
+def test_full_matrices_equal_a_hand_assembly():
+    """M and K of the default model (rubber damper, driveline) entry by entry from MODEL.md."""
+    p = P
+    m = assemble(p)
+    mw, R = p["m_w"], p["R"]
+    M = np.diag([mw, mw, p["I_kL"] + 2 * mw * R**2, mw, mw, p["I_kP"], p["I_TVD"]])
+    M[2, 3] = M[3, 2] = M[2, 4] = M[4, 2] = mw * R
+    K = np.zeros((7, 7))
+
+    def put(i, j, v):
+        K[i, j] = K[j, i] = v
+
+    put(0, 0, p["k_nn11"]), put(1, 1, p["k_nn22"]), put(0, 1, -p["k_nn12"])
+    put(3, 3, p["k_tt11"]), put(4, 4, p["k_tt22"]), put(3, 4, -p["k_tt12"])
+    # twist th = phi_L - phi_P couples to u_t through k_t1th, k_t2th
+    put(3, 2, p["k_t1th"]), put(3, 5, -p["k_t1th"])
+    put(4, 2, p["k_t2th"]), put(4, 5, -p["k_t2th"])
+    put(2, 2, p["k_thth"] + p["k_d"]), put(5, 5, p["k_thth"] + p["k_TVD"])
+    put(2, 5, -p["k_thth"])
+    put(6, 6, p["k_TVD"]), put(5, 6, -p["k_TVD"])
+    np.testing.assert_allclose(m.M, M, rtol=1e-14)
+    np.testing.assert_allclose(m.K, K, rtol=1e-14, atol=1e-9)
+
+
+def test_radial_mode_shapes_follow_the_cross_stiffness_sign():
+    """With -k_nn12 off the diagonal (k_nn12 > 0) the lower radial mode is in phase."""
+    m = assemble(P, coupling=False, damper="none")
+    w2, phi = linalg.eigh(m.K, m.M)
+    radial = [i for i in range(len(w2)) if np.abs(phi[[0, 1], i]).sum() > 0.9 * np.abs(
+        phi[:, i]).sum()]
+    low, high = radial[0], radial[1]
+    assert phi[0, low] * phi[1, low] > 0 and phi[0, high] * phi[1, high] < 0
