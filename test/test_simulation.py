@@ -41,7 +41,7 @@ def test_full_load_static_twist_carries_the_public_torque():
 
 
 def test_speed_ramp_loads_the_driveline_with_the_inertia_torque():
-    """Accelerating the crank train at Omega' needs -Omega' M r: the flywheel lags by J Omega'/k_d."""
+    """Accelerating at Omega' needs -Omega' M r: the flywheel lags by J Omega' / k_d."""
     base = P.updated({"speed_rpm": 2000.0, "load": 0.0, "max_speed_rate": 20000.0})
     hold, ramp = Simulator(base), Simulator(base)
     ramp.set_commands(speed_rpm=6000.0)  # 0.2 s at 20000 rpm/s
