@@ -89,6 +89,7 @@ class BlockIntegrator:
         f = hold_integrals(a, b, self.h, len(nodes) - 1)
         lag = _lagrange_coefficients(np.asarray(nodes, float) / self.substeps)
         self.Gamma = [sum(lag[j, p] * f[p] for p in range(len(nodes))) for j in range(len(nodes))]
+        self.Gamma_sum = f[0]  # int_0^h expm(A (h - s)) B ds: a load constant over the step
         self.x = np.zeros(2 * n)
         self._modal = self._setup_modal(a, b)
 
@@ -131,19 +132,42 @@ class BlockIntegrator:
     def set_state(self, q: np.ndarray, qd: np.ndarray) -> None:
         self.x = np.concatenate([np.asarray(q, float), np.asarray(qd, float)])
 
-    def step(self, loads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, loads: np.ndarray, step_loads: np.ndarray | None = None,
+             switches: tuple[tuple[int, float, np.ndarray], ...] = ()
+             ) -> tuple[np.ndarray, np.ndarray]:
         """Advance N samples; return (q, qd), each (N, n), at samples k0+1 .. k0+N.
 
-        ``loads`` is (:meth:`load_rows` (N), n), the generalised load on the grid.
+        ``loads`` is (:meth:`load_rows` (N), n), the smooth part of the generalised
+        load on the grid, interpolated by the hold. ``step_loads`` (N, n), optional,
+        is a load held constant over each step (integrated exactly), and each
+        ``(k, tau, dF)`` in ``switches`` switches a further constant load ``dF`` on
+        ``tau`` seconds before the end of step k (0 < tau <= h), also exactly. A
+        load that jumps (a speed ramp's Omega' step) is split so: its jump goes
+        here and the remainder, continuous, to ``loads``.
         """
         loads = np.asarray(loads, dtype=float)
         extra = self.lookback + self.lookahead + 1 - self.substeps
         nsteps, rem = divmod(loads.shape[0] - extra, self.substeps)
         if nsteps < 1 or rem or loads.shape[1] != self.ndof:
             raise ValueError(f"loads must be (load_rows(N), {self.ndof}) with N >= 1")
-        x = self._step_modal(loads, nsteps) if self._modal else self._step_direct(loads, nsteps)
+        direct = self._exact_inputs(nsteps, step_loads, switches)
+        if self._modal:
+            x = self._step_modal(loads, nsteps, direct)
+        else:
+            x = self._step_direct(loads, nsteps, direct)
         self.x = x[-1].copy()
         return x[:, :self.ndof], x[:, self.ndof:]
+
+    def _exact_inputs(self, nsteps: int, step_loads, switches) -> np.ndarray | None:
+        """State increments (N, 2n) of the piecewise-constant loads, or None."""
+        if step_loads is None and not switches:
+            return None
+        g = np.zeros((nsteps, 2 * self.ndof))
+        if step_loads is not None:
+            g += np.asarray(step_loads, dtype=float) @ self.Gamma_sum.T
+        for k, tau, df in switches:
+            g[k] += hold_integrals(self.A, self.B, tau, 0)[0] @ np.asarray(df, dtype=float)
+        return g
 
     def _taps(self, rows: np.ndarray, nsteps: int):
         """Yield (node j, rows at node j of every step) on the load grid."""
@@ -151,11 +175,14 @@ class BlockIntegrator:
         for j in range(self.lookback + self.lookahead + 1):
             yield j, rows[j:j + (nsteps - 1) * s + 1:s]
 
-    def _step_modal(self, loads: np.ndarray, nsteps: int) -> np.ndarray:
+    def _step_modal(self, loads: np.ndarray, nsteps: int, direct: np.ndarray | None
+                    ) -> np.ndarray:
         nm = self._pole.size
         u = loads @ self._vinv_b_T
         u = u[:, :nm] + 1j * u[:, nm:]  # modal loads on the grid
         w = sum(self._fir[j] * uj for j, uj in self._taps(u, nsteps))
+        if direct is not None:
+            w = w + direct @ self._Vinv.T
         z = self._recursion(w, self._Vinv @ self.x)
         return np.hstack([z.real, z.imag]) @ self._out
 
@@ -191,8 +218,11 @@ class BlockIntegrator:
                                         zi=[self._pole[i] * z0[i]])
         return z
 
-    def _step_direct(self, loads: np.ndarray, nsteps: int) -> np.ndarray:
+    def _step_direct(self, loads: np.ndarray, nsteps: int, direct: np.ndarray | None
+                     ) -> np.ndarray:
         g = sum(rows @ self.Gamma[j].T for j, rows in self._taps(loads, nsteps))
+        if direct is not None:
+            g = g + direct
         out = np.empty((nsteps, 2 * self.ndof))
         x = self.x
         for k in range(nsteps):

@@ -114,6 +114,7 @@ class Simulator:
         tau = np.arange(-lb, 1) / self._grid_rate
         self._past = _Kinematics(omega * tau % CYCLE, np.full(lb + 1, omega),
                                  np.zeros(lb + 1), np.full(lb + 1, load))
+        self._past_held = np.zeros((lb + 1, self.model.ndof))  # jump part of the load
         self._set_static_state(omega, load)
 
     # --- configuration -------------------------------------------------------------
@@ -151,6 +152,7 @@ class Simulator:
         new = self.model.dofs
         src = [old_dofs.index(d) if d in old_dofs else old_dofs.index("phi_P") for d in new]
         self._set_state(q[src], qd[src])
+        self._past_held = np.zeros((self.integrator.lookback + 1, self.model.ndof))
 
     def set_commands(self, speed_rpm: float | None = None, load: float | None = None) -> None:
         """New targets; the actual values ramp toward them at the rate limits."""
@@ -221,29 +223,79 @@ class Simulator:
             Q -= np.outer(Q @ r, self._mr) / (r @ self._mr)
         return Q
 
-    def _future(self, count: int) -> _Kinematics:
-        """Kinematics at the next ``count`` load-grid points, ramping toward the commands."""
+    def _future(self, count: int) -> tuple[_Kinematics, list[tuple[float, float, np.ndarray]]]:
+        """Kinematics at the next ``count`` load-grid points, ramping toward the commands.
+
+        Also the steps of Omega' on the way (ramp start and end), as
+        ``(tau s after now, jump of Omega', kinematics at the jump)``.
+        """
         p, last = self.params, self._past
         tau = np.arange(1, count + 1) / self._grid_rate
-        omega, omega_dot, angle = _ramp(last.omega[-1], self.speed_command * RPM,
-                                        p["max_speed_rate"] * RPM, tau)
+        w0, target, rate = last.omega[-1], self.speed_command * RPM, p["max_speed_rate"] * RPM
+        omega, omega_dot, angle = _ramp(w0, target, rate, tau)
         load, _, _ = _ramp(last.load[-1], self.load_command, p["max_load_rate"], tau)
         theta = (last.theta[-1] + angle) % CYCLE
-        return _Kinematics(theta, omega, omega_dot, load)
+        t_end = abs(target - w0) / rate
+        slope = float(np.sign(target - w0) * rate) if t_end > 0 else 0.0
+        jumps = []
+        if slope != last.omega_dot[-1]:
+            jumps.append((0.0, slope - last.omega_dot[-1], last.slice(-1, None)))
+        if 0.0 < t_end <= tau[-1]:
+            te = np.array([t_end])
+            _, _, ang = _ramp(w0, target, rate, te)
+            ld, _, _ = _ramp(last.load[-1], self.load_command, p["max_load_rate"], te)
+            at = _Kinematics((last.theta[-1] + ang) % CYCLE, np.array([target]), np.zeros(1), ld)
+            jumps.append((t_end, -slope, at))
+        return _Kinematics(theta, omega, omega_dot, load), jumps
+
+    def _jump_load(self, omega_dot_jump: float, at: _Kinematics) -> np.ndarray:
+        """The jump of Q when Omega' jumps (Q is linear in Omega'), at the jump's kinematics."""
+        one = _Kinematics(at.theta, at.omega, np.ones(1), at.load)
+        zero = _Kinematics(at.theta, at.omega, np.zeros(1), at.load)
+        return omega_dot_jump * (self.loads(one)[0] - self.loads(zero)[0])
 
     def advance(self, nsamples: int) -> Block:
-        """Simulate the next ``nsamples`` samples and return them as a Block."""
+        """Simulate the next ``nsamples`` samples and return them as a Block.
+
+        The load is split into a continuous part, interpolated by the integrator's
+        hold, and the steps a speed ramp puts into it (Omega' jumps at the ramp's
+        start and end), which the integrator takes exactly: no first-order error
+        at the ramp ends.
+        """
         integ, s = self.integrator, self.integrator.substeps
-        future = self._future(integ.load_rows(nsamples) - integ.lookback - 1)
+        lb, h = integ.lookback, 1.0 / self.fs
+        future, jumps = self._future(integ.load_rows(nsamples) - lb - 1)
         kin = _Kinematics.concat(self._past, future)
         Q = self.loads(kin)
-        q, qd = integ.step(Q @ self._P if self._P is not None else Q)
+        tau_nodes = np.arange(1, len(future.theta) + 1) / self._grid_rate
+        held = np.vstack([self._past_held, np.repeat(self._past_held[-1:], len(tau_nodes), 0)])
+        per_step = np.repeat(self._past_held[-1:], nsamples, axis=0)
+        switches = []
+        for tau_e, jump, at in jumps:
+            df = self._jump_load(jump, at)
+            held[lb + 1:][tau_nodes >= tau_e] += df
+            if tau_e == 0.0:  # at the block start: constant over every step
+                per_step += df
+                continue
+            k = int(np.ceil(tau_e / h - 1e-9)) - 1  # the step the jump falls in
+            if k < nsamples:
+                per_step[k + 1:] += df
+                tau_sw = (k + 1) * h - tau_e
+                if tau_sw > 1e-15:  # (a jump right at the step's end acts from step k+1)
+                    switches.append((k, tau_sw, df))
+        Qc = Q - held
         if self._P is not None:
-            q, qd = q @ self._P.T, qd @ self._P.T
-        own = slice(integ.lookback + s, integ.lookback + s * nsamples + 1, s)  # the samples
+            P = self._P
+            q, qd = integ.step(Qc @ P, per_step @ P,
+                               tuple((k, t, df @ P) for k, t, df in switches))
+            q, qd = q @ P.T, qd @ P.T
+        else:
+            q, qd = integ.step(Qc, per_step, tuple(switches))
+        own = slice(lb + s, lb + s * nsamples + 1, s)  # the samples
         first = self.index + 1
         self.index += nsamples
-        self._past = kin.slice(s * nsamples, s * nsamples + integ.lookback + 1)
+        self._past = kin.slice(s * nsamples, s * nsamples + lb + 1)
+        self._past_held = held[s * nsamples:s * nsamples + lb + 1]
         return Block(first, self.fs, q, qd, Q[own], kin.omega[own] / RPM, kin.load[own],
                      kin.theta[own])
 

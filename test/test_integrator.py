@@ -113,3 +113,32 @@ def test_without_coupling_transverse_response_ignores_the_damper():
                for d in ("none", "rubber")}
     ca, cb = cols(coupled["none"]), cols(coupled["rubber"])
     assert np.sqrt(np.mean((ca - cb) ** 2)) > 1e-3 * np.sqrt(np.mean(ca**2))
+
+
+@pytest.mark.parametrize("rate, duration", [(1e4, 0.05), (1e5, 0.0123457), (1e3, -0.0471234)])
+def test_speed_ramp_matches_dop853_including_the_ramp_ends(rate, duration):
+    """A rate-limited ramp: Omega' jumps at its start and end, taken exactly by the integrator."""
+    from crank_sim.simulation import _ramp
+
+    p = P.updated({"speed_rpm": 2000.0, "load": 1.0, "max_speed_rate": rate})
+    sim = Simulator(p)
+    q0, qd0 = sim.state()
+    target = 2000.0 + rate * duration
+    sim.set_commands(speed_rpm=target)
+    blocks = [sim.advance(200) for _ in range(12)]
+    q, t = np.vstack([b.q for b in blocks]), np.concatenate([b.t for b in blocks])
+    a, b = sim.integrator.A, sim.integrator.B
+
+    def rhs(tt, x):
+        om, od, ang = _ramp(2000.0 * RPM, target * RPM, rate * RPM, np.array([tt]))
+        return a @ x + b @ sim.loads(_Kinematics(ang % (4 * np.pi), om, od, np.ones(1)))[0]
+
+    t_end = abs(duration)  # integrate the reference in two pieces, split at the jump
+    opts = dict(method="DOP853", rtol=1e-11, atol=1e-14, dense_output=True)
+    s1 = solve_ivp(rhs, (0.0, t_end), np.concatenate([q0, qd0]), **opts)
+    s2 = solve_ivp(rhs, (t_end, t[-1]), s1.y[:, -1], **opts)
+    ref = np.array([(s1.sol(x) if x <= t_end else s2.sol(x))[:sim.model.ndof] for x in t])
+    for i, dof in enumerate(sim.model.dofs):
+        dev = ref[:, i] - ref[:, i].mean()
+        err = np.sqrt(np.mean((q[:, i] - ref[:, i]) ** 2)) / np.sqrt(np.mean(dev**2))
+        assert err <= 2e-6, f"{dof}: relative RMS error {err:.2e}"
