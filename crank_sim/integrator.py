@@ -123,8 +123,12 @@ class BlockIntegrator:
         self._pole = np.exp(lam[sel] * self.h)
         self._power_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._fir = g  # (nodes, modes)
+        # Hold and modal projection folded into one real matrix per node: the modal
+        # input is sum_j loads[node j] @ W[j], real and imaginary parts side by side.
+        taps = g[:, :, None] * vinv_b[None]  # (nodes, modes, n)
+        self._W = np.ascontiguousarray(np.concatenate([taps.real, taps.imag], axis=1)
+                                       .transpose(0, 2, 1))  # (nodes, n, 2 modes)
         self._Vinv = vinv[sel]
-        self._vinv_b_T = np.hstack([vinv_b.real.T, vinv_b.imag.T])  # (n, 2 modes)
         vw = vec[:, sel] * weight
         self._out = np.vstack([vw.real.T, -vw.imag.T])  # (2 modes, 2n): Re(z V^T)
         return True
@@ -178,9 +182,8 @@ class BlockIntegrator:
     def _step_modal(self, loads: np.ndarray, nsteps: int, direct: np.ndarray | None
                     ) -> np.ndarray:
         nm = self._pole.size
-        u = loads @ self._vinv_b_T
-        u = u[:, :nm] + 1j * u[:, nm:]  # modal loads on the grid
-        w = sum(self._fir[j] * uj for j, uj in self._taps(u, nsteps))
+        wr = sum(rows @ self._W[j] for j, rows in self._taps(loads, nsteps))
+        w = wr[:, :nm] + 1j * wr[:, nm:]  # modal input of every step
         if direct is not None:
             w = w + direct @ self._Vinv.T
         z = self._recursion(w, self._Vinv @ self.x)
