@@ -262,11 +262,15 @@ class Simulator:
         start and end), which the integrator takes exactly: no first-order error
         at the ramp ends.
         """
-        integ, s = self.integrator, self.integrator.substeps
+        integ = self.integrator
         lb, h = integ.lookback, 1.0 / self.fs
         future, jumps = self._future(integ.load_rows(nsamples) - lb - 1)
         kin = _Kinematics.concat(self._past, future)
         Q = self.loads(kin)
+        if not jumps and not np.any(self._past_held - self._past_held[-1]):
+            # No jump near this block: the split part is one constant, which the hold
+            # carries exactly, so the plain load gives the same result.
+            return self._finish(nsamples, kin, Q, integ.step(*self._reduced(Q)), None)
         tau_nodes = np.arange(1, len(future.theta) + 1) / self._grid_rate
         held = np.vstack([self._past_held, np.repeat(self._past_held[-1:], len(tau_nodes), 0)])
         per_step = np.repeat(self._past_held[-1:], nsamples, axis=0)
@@ -283,19 +287,30 @@ class Simulator:
                 tau_sw = (k + 1) * h - tau_e
                 if tau_sw > 1e-15:  # (a jump right at the step's end acts from step k+1)
                     switches.append((k, tau_sw, df))
-        Qc = Q - held
+        state = integ.step(*self._reduced(Q - held, per_step, switches))
+        return self._finish(nsamples, kin, Q, state, held)
+
+    def _reduced(self, loads: np.ndarray, per_step: np.ndarray | None = None,
+                 switches: list | tuple = ()) -> tuple:
+        """Integrator arguments in its coordinates (the complement P for 'free')."""
+        P = self._P
+        if P is None:
+            return loads, per_step, tuple(switches)
+        return (loads @ P, None if per_step is None else per_step @ P,
+                tuple((k, t, df @ P) for k, t, df in switches))
+
+    def _finish(self, nsamples: int, kin: _Kinematics, Q: np.ndarray, state, held) -> Block:
+        """Keep the tail of this block for the next one and return its samples."""
+        s, lb = self.integrator.substeps, self.integrator.lookback
+        q, qd = state
         if self._P is not None:
-            P = self._P
-            q, qd = integ.step(Qc @ P, per_step @ P,
-                               tuple((k, t, df @ P) for k, t, df in switches))
-            q, qd = q @ P.T, qd @ P.T
-        else:
-            q, qd = integ.step(Qc, per_step, tuple(switches))
+            q, qd = q @ self._P.T, qd @ self._P.T
         own = slice(lb + s, lb + s * nsamples + 1, s)  # the samples
         first = self.index + 1
         self.index += nsamples
         self._past = kin.slice(s * nsamples, s * nsamples + lb + 1)
-        self._past_held = held[s * nsamples:s * nsamples + lb + 1]
+        if held is not None:  # None: unchanged (constant)
+            self._past_held = held[s * nsamples:s * nsamples + lb + 1]
         return Block(first, self.fs, q, qd, Q[own], kin.omega[own] / RPM, kin.load[own],
                      kin.theta[own])
 
