@@ -59,7 +59,7 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 
 from crank_sim.nodes.executors import node_main
 from crank_sim.nodes.messages import SENSOR_QOS, STREAM_QOS, block_to_msg, msg_to_block
-from crank_sim.nodes.params import declare_spec
+from crank_sim.nodes.params import coerce_types, declare_spec
 from crank_sim.orders import SpeedTrack, StreamAnalyzer
 from crank_sim.parameters import ParameterError
 from crank_sim.spectrum_params import (
@@ -125,6 +125,7 @@ class SpectrumNode(Node):
         node_kwargs.setdefault("namespace", DEFAULT_NAMESPACE)
         super().__init__(node_name, **node_kwargs)
         self._values: dict[str, Any] = {}
+        self._retype: set[str] = set()
         for spec in SPECTRUM_PARAMETERS:  # a bad override is logged and the default used
             self._values[spec.name], error = declare_spec(self, spec)
             if error:
@@ -191,6 +192,8 @@ class SpectrumNode(Node):
             for p in params
             if p.name in SPECTRUM_SPECS
         }
+        self._retype.update(changes)  # ints given for doubles are re-stored as doubles
+        changes = {k: v for k, v in changes.items() if self._values.get(k) != v}
         if not changes:
             return
         self._values.update(changes)
@@ -265,6 +268,9 @@ class SpectrumNode(Node):
 
     # --- output --------------------------------------------------------------
     def _publish(self) -> None:
+        if self._retype:
+            names, self._retype = list(self._retype), set()
+            coerce_types(self, SPECTRUM_SPECS, names)
         self.flush()
         scaling = self._values["scaling"]
         streams = {}
