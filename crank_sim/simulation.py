@@ -26,10 +26,12 @@ from crank_sim.excitation import EngineExcitation
 from crank_sim.faults import cylinder_scale as fault_cylinder_scale
 from crank_sim.integrator import DEFAULT_HOLD, BlockIntegrator
 from crank_sim.model import CrankModel, assemble
-from crank_sim.parameters import Parameters
+from crank_sim.parameters import PARAMETERS, Parameters
 from crank_sim.streams import sample_times
 
 RPM = 2.0 * np.pi / 60.0  # rad/s per rpm
+#: Parameters the engine excitation depends on (geometry, thermodynamics, misfire).
+EXCITATION_KEYS = tuple(s.name for s in PARAMETERS if s.group in ("engine", "fault")) + ("R",)
 CYCLE = 4.0 * np.pi  # one four-stroke cycle, rad
 
 
@@ -143,11 +145,14 @@ class Simulator:
         if float(params["fs"]) != self.fs:
             raise ValueError("fs cannot change during a run")
         old_dofs, q, qd = self.model.dofs, *self.state()
+        engine_changed = cylinder_scale is not None or any(
+            params[k] != self.params[k] for k in EXCITATION_KEYS)
         self.params = params
         if cylinder_scale is not None:
             self.cylinder_scale = cylinder_scale
-        self.excitation = EngineExcitation(
-            params, fault_cylinder_scale(params, self.cylinder_scale))
+        if engine_changed:  # the pressure table takes ~15 ms: rebuild only when needed
+            self.excitation = EngineExcitation(
+                params, fault_cylinder_scale(params, self.cylinder_scale))
         self._build(params)
         new = self.model.dofs
         src = [old_dofs.index(d) if d in old_dofs else old_dofs.index("phi_P") for d in new]

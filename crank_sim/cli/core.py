@@ -127,8 +127,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise CliError(f"--duration {args.duration}: allowed (0, 3600] s")
     out = Path(args.out)
     suffix = out.suffix.lower()
-    if suffix not in (".npz", ".csv") and not _bag_writer_available():
-        raise CliError(f"--out '{out}': expected a .npz or .csv file")
     if not out.parent.exists():
         raise CliError(f"--out '{out}': directory '{out.parent}' does not exist")
     result = simulate(params, args.duration, sweep=sweep,
@@ -164,24 +162,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def sensor_streams(params: Parameters, result) -> dict:
     """The enabled sensor streams of a batch run: topic -> (columns, rows)."""
-    from crank_sim.model import assemble
     from crank_sim.sensors import make_sensors, result_blocks
     from crank_sim.streams import SENSOR_COLUMNS
 
-    sensors = make_sensors(params, assemble(params))
     out = {}
-    for topic, sensor in sensors.items():
-        rows = [sensor.process(b) for b in result_blocks(result)]
-        out[topic] = (SENSOR_COLUMNS[topic], np.vstack([r for r in rows if len(r)]))
+    for topic, sensor in make_sensors(params, result).items():  # the result carries M, C, K
+        rows = [r for r in (sensor.process(b) for b in result_blocks(result)) if len(r)]
+        if rows:
+            out[topic] = (SENSOR_COLUMNS[topic], np.vstack(rows))
     return out
-
-
-def _bag_writer_available() -> bool:
-    try:
-        from crank_sim.bag import write_result_bag  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 # --- params ------------------------------------------------------------------------------
