@@ -7,7 +7,8 @@ block pair, 1.46 MB/s). Target: the recorder sustains >= 10x that with zero drop
 
 1. writer: BagWriter alone (no DDS), pre-serialized blocks, per compression.
 2. live: RecorderNode in this process, a publisher subprocess at 10x / 20x the live
-   rate for a few seconds (ROS_DOMAIN_ID 150, localhost); received vs published, against a
+   rate for a few seconds (a free ROS_DOMAIN_ID from crank_sim.domains, localhost);
+   received vs published, against a
    bare counting subscriber on the same link (what DDS itself delivers), with the publisher's
    history at STREAM_QOS depth 10 and at depth 100.
 3. size: bag MB per minute of the default run, from the batch writer on 60 s at 20 kHz:
@@ -38,6 +39,7 @@ sys.path.insert(0, str(ROOT))
 from crank_sim import streams  # noqa: E402
 from crank_sim.bag import BagWriter, StorageOptions, write_result_bag  # noqa: E402
 from crank_sim.bag.cdr import get_codec  # noqa: E402
+from crank_sim.domains import reserve_domain_id  # noqa: E402
 
 FS = 20000.0
 BLOCK = 200
@@ -174,7 +176,7 @@ class _Counter:
 
 
 def bench_live(tmp: Path, factor: float, seconds: float, depth: int = 0, recorder: bool = True,
-               domain: int = 150) -> dict:
+               domain: int | None = None) -> dict:
     """Publisher subprocess at ``factor`` x live; ``depth`` its history (0: STREAM_QOS, 10)."""
     import rclpy
     from rclpy.context import Context
@@ -183,6 +185,8 @@ def bench_live(tmp: Path, factor: float, seconds: float, depth: int = 0, recorde
 
     from crank_sim.nodes.recorder_node import RecorderNode
 
+    if domain is None:
+        domain = reserve_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     rate = factor * FS / BLOCK  # blocks/s per topic

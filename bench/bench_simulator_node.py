@@ -1,8 +1,9 @@
 """Benchmark SimulatorNode in real time: CPU use, block period jitter, command latency (issue 3).
 
 The node runs in this process with default parameters (fs 20 kHz, 10 ms blocks of 200
-samples, time_scale 1) on a private rclpy Context and the executor simulator_node uses (ROS
-domain 162 unless --domain, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; EventsExecutor). A helper
+samples, time_scale 1) on a private rclpy Context and the executor simulator_node uses (a
+free ROS domain id in 0..101 from crank_sim.domains unless --domain,
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; EventsExecutor). A helper
 subprocess (this file with --helper) subscribes to /crank/angular_displacement with
 sensor-data QoS and records the CLOCK_MONOTONIC receive time of every block; it also
 publishes the speed command steps (1000 -> 2000 -> 1000 rpm ..., every 2 s) on
@@ -44,8 +45,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from crank_sim.domains import reserve_domain_id  # noqa: E402
 
-DOMAIN = 162
 STEP_EVERY_S = 2.0
 STEPS_RPM = (2000.0, 1000.0)
 TARGET_CPU = 0.05
@@ -396,7 +397,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="5 s window instead of 15 s")
     ap.add_argument("--seconds", type=float, default=None, help="measurement window, s")
-    ap.add_argument("--domain", type=int, default=DOMAIN, help="ROS domain id")
+    ap.add_argument("--domain", type=int, default=None, help="ROS domain id (default: a free one)")
     ap.add_argument("--helper", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--sleeper", nargs=2, type=float, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -406,7 +407,7 @@ def main() -> int:
         return helper(args.domain)
     sys.stdout.reconfigure(line_buffering=True)  # keep order with the node's log on stderr
     seconds = args.seconds if args.seconds else (5.0 if args.quick else 15.0)
-    return bench(seconds, args.domain)
+    return bench(seconds, reserve_domain_id() if args.domain is None else args.domain)
 
 
 if __name__ == "__main__":

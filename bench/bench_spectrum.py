@@ -35,6 +35,7 @@ from scipy.signal import get_window
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
+from crank_sim.domains import reserve_domain_id  # noqa: E402
 from crank_sim.orders import AnalyzerSettings, SpeedTrack, StreamAnalyzer  # noqa: E402
 from crank_sim.spectrum import RollingSpectrum, SpectrumConfig  # noqa: E402
 
@@ -86,7 +87,7 @@ class NodeRig:
 
         self.rclpy, self.Float64, self.block_to_msg = rclpy, Float64, block_to_msg
         self.ctx = Context()
-        rclpy.init(context=self.ctx, domain_id=199)
+        rclpy.init(context=self.ctx, domain_id=reserve_domain_id())
         self.node = SpectrumNode(
             context=self.ctx, parameter_overrides=[Parameter("averages", value=averages)]
         )

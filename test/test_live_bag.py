@@ -12,12 +12,11 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 ROOT = Path(__file__).resolve().parents[1]
-DOMAIN = "133"  # this file's ROS domain
 
 
-def test_live_run_bag_is_complete_and_continuous(tmp_path):
+def test_live_run_bag_is_complete_and_continuous(tmp_path, ros_domain):
     bag = tmp_path / "live"
-    env = dict(os.environ, ROS_DOMAIN_ID=DOMAIN, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     res = subprocess.run([sys.executable, "-m", "crank_sim", "run", "--duration", "3",
                           "--no-spectrum", "--record", str(bag)], cwd=ROOT, env=env,
                          capture_output=True, text=True, timeout=90)

@@ -12,13 +12,11 @@ from crank_sim.nodes.messages import STREAM_QOS
 from crank_sim.nodes.simulator_node import SimulatorNode
 from crank_sim.nodes.spectrum_node import SpectrumNode
 
-DOMAIN = 132  # this file's ROS domain
 
-
-def test_dominant_angular_peaks_sit_at_engine_orders():
+def test_dominant_angular_peaks_sit_at_engine_orders(ros_domain):
     rpm = 3000.0
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN)
+    rclpy.init(context=ctx, domain_id=ros_domain)
     try:
         sim = SimulatorNode(context=ctx, parameter_overrides=[
             Parameter("speed_rpm", value=rpm), Parameter("load", value=1.0)])

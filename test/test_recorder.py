@@ -1,7 +1,7 @@
 """recorder_node: live recording in-process and as a subprocess (SIGINT, SIGKILL + recover).
 
 In-process tests use a private rclpy Context per test; subprocess tests a distinct
-ROS_DOMAIN_ID each (141..146), discovery on localhost only. Bags are read back with
+ROS_DOMAIN_ID each (the ros_domain fixture), discovery on localhost only. Bags are read back with
 ``rosbags`` (AnyReader) and ``mcap``'s reader.
 """
 
@@ -103,9 +103,9 @@ def check_continuous(msgs: list, columns: tuple[str, ...]) -> int:
 
 
 @pytest.fixture
-def ctx() -> Iterator[Context]:
+def ctx(ros_domain: int) -> Iterator[Context]:
     context = Context()
-    rclpy.init(context=context, domain_id=141)
+    rclpy.init(context=context, domain_id=ros_domain)
     yield context
     rclpy.try_shutdown(context=context)
 
@@ -260,9 +260,9 @@ def _publish_paced(ex: SingleThreadedExecutor, sim: Sim, seconds: float) -> None
 
 
 @pytest.fixture
-def sim_on_domain(request: pytest.FixtureRequest) -> Iterator[tuple[Sim, SingleThreadedExecutor]]:
+def sim_on_domain(ros_domain: int) -> Iterator[tuple[Sim, SingleThreadedExecutor]]:
     context = Context()
-    rclpy.init(context=context, domain_id=request.param)
+    rclpy.init(context=context, domain_id=ros_domain)
     sim = Sim(context)
     ex = SingleThreadedExecutor(context=context)
     ex.add_node(sim.node)
@@ -271,12 +271,12 @@ def sim_on_domain(request: pytest.FixtureRequest) -> Iterator[tuple[Sim, SingleT
     rclpy.try_shutdown(context=context)
 
 
-@pytest.mark.parametrize("sim_on_domain", [142], indirect=True)
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal_finishes_bag_without_loss(sim_on_domain, sig, tmp_path: Path) -> None:
+def test_signal_finishes_bag_without_loss(sim_on_domain, sig, tmp_path: Path,
+                                          ros_domain: int) -> None:
     sim, ex = sim_on_domain
     bag = tmp_path / f"sig{int(sig)}"
-    proc = _start_recorder(bag, 142)
+    proc = _start_recorder(bag, ros_domain)
     try:
         assert spin_until(ex, sim.matched, 10.0), "recorder did not subscribe"
         _publish_paced(ex, sim, 1.5)
@@ -296,12 +296,11 @@ def test_signal_finishes_bag_without_loss(sim_on_domain, sig, tmp_path: Path) ->
         assert make_reader(fh).get_summary() is not None
 
 
-@pytest.mark.parametrize("sim_on_domain", [143], indirect=True)
-def test_sigkill_then_recover(sim_on_domain, tmp_path: Path) -> None:
+def test_sigkill_then_recover(sim_on_domain, tmp_path: Path, ros_domain: int) -> None:
     sim, ex = sim_on_domain
     bag = tmp_path / "killed"
     # At most flush_period (+ one 20 ms timer tick) of data is at risk: ~2 % of this run.
-    proc = _start_recorder(bag, 143, flush_period=0.05)
+    proc = _start_recorder(bag, ros_domain, flush_period=0.05)
     try:
         assert spin_until(ex, sim.matched, 10.0), "recorder did not subscribe"
         _publish_paced(ex, sim, 4.0)

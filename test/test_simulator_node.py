@@ -1,6 +1,5 @@
 """simulator_node in-process (private context) and crank_sim run across processes."""
 
-import itertools
 import os
 import signal
 import subprocess
@@ -16,6 +15,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, Float64MultiArray, Int64
 
 from crank_sim import streams
+from crank_sim.domains import release_domain_id, reserve_domain_id
 from crank_sim.nodes.messages import LATCHED_QOS, SENSOR_QOS, msg_to_block
 from crank_sim.nodes.simulator_node import SimulatorNode
 
@@ -23,7 +23,6 @@ from crank_sim.nodes.simulator_node import SimulatorNode
 PROBE_QOS = rclpy.qos.QoSProfile(depth=1000, reliability=rclpy.qos.ReliabilityPolicy.RELIABLE)
 
 ROOT = Path(__file__).resolve().parents[1]
-_domains = itertools.count(100)  # this file: domains 100-131 (others: see their docstrings)
 
 
 class Rig:
@@ -31,7 +30,8 @@ class Rig:
 
     def __init__(self, **overrides):
         self.ctx = rclpy.context.Context()
-        rclpy.init(context=self.ctx, domain_id=next(_domains))
+        self.domain = reserve_domain_id()
+        rclpy.init(context=self.ctx, domain_id=self.domain)
         params = [Parameter(k, value=v) for k, v in overrides.items()]
         self.node = SimulatorNode(context=self.ctx, parameter_overrides=params)
         self.probe = rclpy.create_node("probe", context=self.ctx)
@@ -63,6 +63,7 @@ class Rig:
         self.node.destroy_node()
         self.probe.destroy_node()
         rclpy.try_shutdown(context=self.ctx)
+        release_domain_id(self.domain)
 
 
 @pytest.fixture
@@ -180,14 +181,14 @@ def test_bad_overrides_at_start_fall_back_to_defaults(rig):
     assert rig.spin_until(lambda: len(rig.blocks["angular"]) >= 1)
 
 
-def test_crank_sim_run_cross_process_streams_and_sigint(tmp_path):
-    env = dict(os.environ, ROS_DOMAIN_ID="131", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+def test_crank_sim_run_cross_process_streams_and_sigint(tmp_path, ros_domain):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, "-m", "crank_sim", "run", "--no-spectrum"],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx, domain_id=131)
+    rclpy.init(context=ctx, domain_id=ros_domain)
     try:
         node = rclpy.create_node("listener", context=ctx)
         got = {"a": 0, "t": 0}
@@ -275,14 +276,14 @@ def test_sensor_streams_appear_when_enabled_at_runtime(rig):
     assert np.allclose(np.diff(t), 1e-4, rtol=1e-6)  # 10 kHz, continuous
 
 
-def test_params_file_is_loaded_with_the_documented_key(tmp_path):
+def test_params_file_is_loaded_with_the_documented_key(tmp_path, ros_domain):
     cfg = tmp_path / "p.yaml"
     text = (ROOT / "config" / "twinair.yaml").read_text()
     cfg.write_text(text.replace("k_d: 5.0e3", "k_d: 7.5e3").replace("damper: rubber",
                                                                   "damper: wideband"))
     ctx = rclpy.context.Context()
     rclpy.init(args=["--ros-args", "--params-file", str(cfg)], context=ctx,
-               domain_id=next(_domains))
+               domain_id=ros_domain)
     try:
         node = SimulatorNode(context=ctx)
         assert node.get_parameter("k_d").value == 7500.0
@@ -292,8 +293,8 @@ def test_params_file_is_loaded_with_the_documented_key(tmp_path):
         rclpy.try_shutdown(context=ctx)
 
 
-def test_console_script_sigterm_and_broken_params_file(tmp_path):
-    env = dict(os.environ, ROS_DOMAIN_ID="130", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+def test_console_script_sigterm_and_broken_params_file(tmp_path, ros_domain):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     cmd = [sys.executable, "-m", "crank_sim.nodes.simulator_node", "--ros-args"]
     broken = tmp_path / "broken.yaml"
     broken.write_text("/**/crank_sim:\n  ros__parameters:\n    k_d: [unclosed\n")

@@ -1,6 +1,7 @@
 """In-process tests of spectrum_node: a tester node publishes blocks, the node's outputs are read.
 
-Each test has its own rclpy Context and ROS domain (171..176), discovery on localhost only.
+Each test has its own rclpy Context and ROS domain (the ros_domain fixture), discovery on
+localhost only.
 """
 
 from __future__ import annotations
@@ -119,12 +120,12 @@ class Rig:
 
 
 @pytest.fixture
-def rig_factory(request):
+def rig_factory(request, ros_domain):
     made: list[tuple[Context, Rig | None]] = []
 
-    def make(domain_id: int, **overrides) -> Rig:
+    def make(**overrides) -> Rig:
         ctx = Context()
-        rclpy.init(context=ctx, domain_id=domain_id)
+        rclpy.init(context=ctx, domain_id=ros_domain)
         made.append((ctx, None))
         rig = Rig(ctx, **overrides)
         made[-1] = (ctx, rig)
@@ -145,7 +146,7 @@ def sine_blocks(t0: int, n_blocks: int, size: int, funcs):
 
 
 def test_known_sines_through_node(rig_factory):
-    rig = rig_factory(171, publish_rate=20.0)
+    rig = rig_factory(publish_rate=20.0)
     f1, a1 = 200 * DF, 2.0e-3  # bin centre
     f2, a2 = 1234.5, 5.0e-4  # between bins
     funcs = (lambda t: a1 * np.sin(2 * np.pi * f1 * t), lambda t: a2 * np.cos(2 * np.pi * f2 * t))
@@ -183,7 +184,7 @@ def test_known_sines_through_node(rig_factory):
 
 
 def test_order_sweep_sharp_in_orders_smeared_in_frequency(rig_factory):
-    rig = rig_factory(172, publish_rate=20.0)
+    rig = rig_factory(publish_rate=20.0)
     r0, r1, dur, amp = 1500.0, 4500.0, 3.0, 1.0e-3
 
     def revs(t):
@@ -223,7 +224,7 @@ def test_order_sweep_sharp_in_orders_smeared_in_frequency(rig_factory):
 
 
 def test_gap_restarts_averaging(rig_factory):
-    rig = rig_factory(173, publish_rate=20.0, averages=100)
+    rig = rig_factory(publish_rate=20.0, averages=100)
     a = 1.0e-6
     old = (lambda t: a * np.sin(2 * np.pi * 300 * DF * t),) * 4
     for block in sine_blocks(0, 7, 2000, old):
@@ -247,7 +248,7 @@ def test_gap_restarts_averaging(rig_factory):
 
 
 def test_malformed_blocks_dropped_node_keeps_publishing(rig_factory):
-    rig = rig_factory(174, publish_rate=50.0)
+    rig = rig_factory(publish_rate=50.0)
     good = list(sine_blocks(0, 6, 2000, (np.sin, np.cos)))
     rig.send("angular", ANG, good[0])
     bad_nan = good[1].copy()
@@ -278,7 +279,7 @@ def test_malformed_blocks_dropped_node_keeps_publishing(rig_factory):
 
 
 def test_parameters_descriptors_and_validation(rig_factory):
-    rig = rig_factory(175)
+    rig = rig_factory()
     node = rig.node
     d = node.describe_parameter("overlap")
     assert d.floating_point_range[0].to_value == 0.95 and "fraction" in d.description
@@ -311,9 +312,9 @@ def test_parameters_descriptors_and_validation(rig_factory):
     assert table.shape == (2049, 3)
 
 
-def test_bad_override_falls_back_to_default_naming_key():
+def test_bad_override_falls_back_to_default_naming_key(ros_domain):
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=176)
+    rclpy.init(context=ctx, domain_id=ros_domain)
     try:
         node = SpectrumNode(context=ctx, parameter_overrides=[Parameter("length", value=10)])
         assert node.get_parameter("length").value == 8192  # the default, not the bad 10
@@ -327,8 +328,8 @@ def test_bad_override_falls_back_to_default_naming_key():
         rclpy.try_shutdown(context=ctx)
 
 
-def test_console_main_bad_override_and_sigint():
-    env = dict(os.environ, ROS_DOMAIN_ID="177", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+def test_console_main_bad_override_and_sigint(ros_domain):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     cmd = [sys.executable, "-m", "crank_sim.nodes.spectrum_node", "--ros-args"]
     proc = subprocess.Popen(cmd + ["-p", "length:=10"], env=env, stderr=subprocess.PIPE,
                             text=True)
