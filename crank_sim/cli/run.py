@@ -24,71 +24,104 @@ def _status_line(sim, elapsed: float) -> str:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    """Run until ``--duration`` or SIGINT/SIGTERM; always ends with the summary line.
+
+    An interrupt ends the spin after the running callback (never inside a
+    publish: see :class:`~crank_sim.nodes.executors.RosSession`); the simulator
+    stops, in-flight blocks drain into the recorder (a second interrupt cuts
+    the drain short), the bag is finished, the summary is printed, and only
+    then is the context shut down. Exit code 0 for a finished or interrupted
+    run alike.
+    """
     from crank_sim.cli import CliError
+    from crank_sim.nodes.executors import StopRequest
 
     if args.duration is not None and not (0 < args.duration < math.inf):
         raise CliError(f"--duration {args.duration}: allowed (0, inf) s")
     params = parameters_from_args(args, {"profile": args.profile})  # validated here: exit 2
+    with StopRequest() as stop:  # from here on an interrupt never raises
+        return _run(args, params, stop)
 
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+
+def _run(args: argparse.Namespace, params, stop) -> int:
     from rclpy.parameter import Parameter
 
-    from crank_sim.nodes.executors import make_executor, spin_until_shutdown
+    from crank_sim.cli import CliError
+    from crank_sim.nodes.executors import RosSession, first_line, make_executor
     from crank_sim.nodes.simulator_node import SimulatorNode
 
     overrides = [Parameter(k, value=v) for k, v in params.values.items()]
     tty = sys.stdout.isatty()
-    recorder = None
+    ros_args = ["--ros-args", *args.ros_args] if args.ros_args else None
     try:
-        with rclpy.init(args=["--ros-args", *args.ros_args] if args.ros_args else None):
-            nodes = [SimulatorNode(parameter_overrides=overrides)]
-            sim = nodes[0]
-            if not args.no_spectrum:
-                from crank_sim.nodes.spectrum_node import SpectrumNode
+        session = RosSession(ros_args, stop=stop).__enter__()
+    except Exception as exc:  # rcl refused the --ros-args (e.g. a broken params file)
+        raise CliError(f"--ros-args: {first_line(exc)}") from None
+    nodes: list = []
+    recorder = sim = executor = None
+    try:
+        ctx = session.context
+        sim = SimulatorNode(context=ctx, parameter_overrides=overrides)
+        nodes.append(sim)
+        if not args.no_spectrum:
+            from crank_sim.nodes.spectrum_node import SpectrumNode
 
-                nodes.append(SpectrumNode())
-            if args.record:
-                from crank_sim.bag import BagError
-                from crank_sim.nodes.recorder_node import RecorderNode
-
-                try:
-                    recorder = RecorderNode(bag_dir=args.record)
-                except (BagError, OSError) as exc:
-                    raise CliError(f"--record '{args.record}': {exc}") from None
-                nodes.append(recorder)
-            executor = make_executor(kind="single" if recorder is not None else None)
-            for node in nodes:
-                executor.add_node(node)
-            start = time.monotonic()
-            status = {"next": start}
-
-            def show_status() -> None:
-                now = time.monotonic()
-                if now >= status["next"]:
-                    line = _status_line(sim, now - start)
-                    print(f"\r{line}" if tty else line, end="" if tty else "\n", flush=True)
-                    status["next"] += STATUS_PERIOD_S if tty else 2 * STATUS_PERIOD_S
+            nodes.append(SpectrumNode(context=ctx))
+        if args.record:
+            from crank_sim.bag import BagError
+            from crank_sim.nodes.recorder_node import RecorderNode
 
             try:
-                spin_until_shutdown(executor, duration=args.duration, on_idle=show_status)
-                if recorder is not None:  # let the last published blocks reach the bag
-                    sim.stop()
-                    spin_until_shutdown(executor, duration=DRAIN_S)
-            finally:
-                if recorder is not None:
-                    recorder.close()
-                if tty:
-                    print()
-            print(f"crank_sim run: {sim.published_blocks} blocks "
-                  f"({sim.published_blocks * sim.block_samples / sim.fs:.2f} s of samples), "
-                  f"{sim.pacer.deadline_misses} deadline misses, {sim.pacer.gaps} gaps"
-                  + (f"; bag: {recorder.bag_dir}" if recorder is not None else ""))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        if recorder is not None:
-            recorder.close()
-            print(f"crank_sim run: stopped; bag: {recorder.bag_dir}")
+                recorder = RecorderNode(bag_dir=args.record, context=ctx)
+            except (BagError, OSError) as exc:
+                raise CliError(f"--record '{args.record}': {exc}") from None
+            nodes.append(recorder)
+        executor = make_executor(context=ctx, kind="single" if recorder is not None else None)
+        for node in nodes:
+            executor.add_node(node)
+        start = time.monotonic()
+        status = {"next": start}
+
+        def show_status() -> None:
+            now = time.monotonic()
+            if now >= status["next"]:
+                line = _status_line(sim, now - start)
+                print(f"\r{line}" if tty else line, end="" if tty else "\n", flush=True)
+                status["next"] += STATUS_PERIOD_S if tty else 2 * STATUS_PERIOD_S
+
+        session.spin(executor, duration=args.duration, on_idle=show_status)
+        sim.stop()
+        if recorder is not None:  # let the last published blocks reach the bag
+            session.spin(executor, duration=DRAIN_S, until_signals=stop.count + 1)
+    finally:
+        try:
+            if recorder is not None:
+                recorder.close()
+            if tty:
+                print()
+            if sim is not None:
+                how = {None: ""}.get(stop.signum, f" (stopped by {_signal_name(stop.signum)})")
+                print(f"crank_sim run: {sim.published_blocks} blocks "
+                      f"({sim.published_blocks * sim.block_samples / sim.fs:.2f} s of samples), "
+                      f"{sim.pacer.deadline_misses} deadline misses, {sim.pacer.gaps} gaps"
+                      + (f"; bag: {recorder.bag_dir}" if recorder is not None else "")
+                      + how, flush=True)
+            if executor is not None:
+                executor.shutdown()
+            for node in nodes:
+                node.destroy_node()
+        finally:
+            session.__exit__(None, None, None)
     return 0
+
+
+def _signal_name(signum: int | None) -> str:
+    import signal
+
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return str(signum)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -1,4 +1,4 @@
-"""Executor choice for the nodes and ``crank_sim run``.
+"""Executor choice, the ROS session (context + signals) and the node console mains.
 
 rclpy's ``EventsExecutor`` (``rclpy.experimental``, C++ event queue) costs
 about half the CPU of the ``SingleThreadedExecutor`` per timer tick on these
@@ -8,17 +8,35 @@ installed rclpy has it; ``CRANK_SIM_EXECUTOR=single`` selects the classic one.
 The recorder (raw, serialized subscriptions) uses the classic executor: the
 Kilted EventsExecutor fails on raw subscriptions ("SystemError: null argument
 to internal routine").
+
+Shutdown: rclpy's own SIGINT/SIGTERM handlers shut the context down from the
+signal handler, in the middle of whatever callback is running, so a tick that
+is publishing dies with ``RCLError: publisher's context is invalid`` (or the
+executor with ``failed to create timer``) and closing log lines miss
+``/rosout``. :class:`RosSession` instead initialises an explicit context with
+rclpy's handlers off and installs handlers that only *request* a stop; the spin
+loop ends after the running callback, and the caller then stops timers,
+finishes files, logs, destroys the nodes and only then shuts the context down.
+(An explicit ``Context`` with ``init``/``try_shutdown`` also works on Jazzy,
+where ``rclpy.init`` returns None instead of a context manager.)
 """
 
 from __future__ import annotations
 
 import os
+import signal
+import sys
+import threading
 import time
+from collections.abc import Callable
 
 import rclpy
+from rclpy.context import Context
 from rclpy.executors import Executor, SingleThreadedExecutor
 
 EXECUTOR_ENV = "CRANK_SIM_EXECUTOR"
+#: Signals that request an orderly stop.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def make_executor(context=None, kind: str | None = None) -> Executor:
@@ -34,15 +52,110 @@ def make_executor(context=None, kind: str | None = None) -> Executor:
     return SingleThreadedExecutor(context=context)
 
 
-def spin_until_shutdown(executor: Executor, context=None, duration: float | None = None,
-                        on_idle=None) -> None:
-    """Spin until the context shuts down (SIGINT/SIGTERM) or ``duration`` s pass.
+class StopRequest:
+    """SIGINT/SIGTERM handlers that record the signal instead of raising.
 
-    A ``spin_once`` loop rather than ``spin()``: it notices a shutdown from a
-    signal handler with every executor. ``on_idle()`` runs between callbacks.
+    Use as a context manager (main thread only; elsewhere it installs nothing
+    and only :meth:`request` stops). ``signum`` is the first signal received,
+    ``count`` how many arrived (a second one may cut a drain short).
+    """
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.count = 0
+        self._saved: dict[int, object] = {}
+
+    def __bool__(self) -> bool:
+        return self.signum is not None
+
+    def request(self, signum: int = signal.SIGTERM) -> None:
+        """Ask for a stop (what the signal handler does)."""
+        if self.signum is None:
+            self.signum = signum
+        self.count += 1
+
+    def _handler(self, signum, _frame) -> None:
+        self.request(signum)
+
+    def __enter__(self) -> StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            for sig in STOP_SIGNALS:
+                self._saved[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, old in self._saved.items():
+            signal.signal(sig, old)
+        self._saved.clear()
+
+
+class RosSession:
+    """An initialised rclpy context whose SIGINT/SIGTERM only request a stop.
+
+    Args:
+        args: command-line arguments for rcl (``--ros-args ...``).
+        domain_id: ROS domain id (default: ``ROS_DOMAIN_ID``).
+        stop: the :class:`StopRequest` to use (installed by the session if not yet).
+
+    ``with RosSession(args) as ros:`` create nodes with ``context=ros.context``,
+    spin with :meth:`spin`, then clean up inside the block; leaving the block
+    shuts the context down (rclpy's own signal handlers are never installed).
+    Raises rclpy's ``RCLError`` from ``__enter__`` when rcl rejects ``args``.
+    """
+
+    def __init__(self, args: list[str] | None = None, domain_id: int | None = None,
+                 stop: StopRequest | None = None) -> None:
+        from rclpy.signals import SignalHandlerOptions
+
+        self.context = Context()
+        self.stop = stop if stop is not None else StopRequest()
+        self._own_stop = stop is None
+        self._args, self._domain_id = args, domain_id
+        self._no_handlers = SignalHandlerOptions.NO
+
+    def __enter__(self) -> RosSession:
+        if self._own_stop:
+            self.stop.__enter__()
+        try:
+            rclpy.init(args=self._args, context=self.context, domain_id=self._domain_id,
+                       signal_handler_options=self._no_handlers)
+        except BaseException:
+            if self._own_stop:
+                self.stop.__exit__(None, None, None)
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            rclpy.try_shutdown(context=self.context)
+        finally:
+            if self._own_stop:
+                self.stop.__exit__(None, None, None)
+
+    def ok(self) -> bool:
+        """True while no stop was requested and the context is up."""
+        return not self.stop and self.context.ok()
+
+    def spin(self, executor: Executor, duration: float | None = None,
+             on_idle: Callable[[], None] | None = None, until_signals: int = 1) -> None:
+        """Spin ``executor`` until a stop signal, context shutdown or ``duration`` s.
+
+        ``until_signals``: stop once this many signals have arrived (2 lets a
+        drain after the first Ctrl-C run on until a second one).
+        """
+        spin_until_shutdown(executor, self.context, duration, on_idle,
+                            stopped=lambda: self.stop.count >= until_signals)
+
+
+def spin_until_shutdown(executor: Executor, context=None, duration: float | None = None,
+                        on_idle=None, stopped: Callable[[], bool] | None = None) -> None:
+    """Spin until the context shuts down, ``stopped()`` is true, or ``duration`` s pass.
+
+    A ``spin_once`` loop rather than ``spin()``: it notices a stop request
+    between callbacks with every executor. ``on_idle()`` runs between callbacks.
     """
     end = None if duration is None else time.monotonic() + duration
-    while rclpy.ok(context=context):
+    while rclpy.ok(context=context) and not (stopped is not None and stopped()):
         if end is not None and time.monotonic() >= end:
             return
         executor.spin_once(timeout_sec=0.05)
@@ -50,40 +163,47 @@ def spin_until_shutdown(executor: Executor, context=None, duration: float | None
             on_idle()
 
 
+def first_line(exc: BaseException) -> str:
+    """The first line of an exception's text (rcl errors carry a C backtrace)."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 def node_main(name: str, make_node, args: list[str] | None = None, kind: str | None = None,
               user_errors: tuple[type[BaseException], ...] = ()) -> int:
     """The console-script ``main`` of a node: init, spin until SIGINT/SIGTERM, clean up.
 
-    A params file rcl cannot parse, or an error in ``user_errors`` raised while
-    building the node, is one line ``<name>: error: ...`` and exit code 2. The
-    node's ``close()`` (if any) runs in ``finally``, after the context is down,
-    so it must not publish.
+    ``make_node(context=...)`` builds the node. A params file rcl cannot
+    parse, or an error in ``user_errors`` raised while building the node, is
+    one line ``<name>: error: ...`` and exit code 2. SIGINT and SIGTERM end
+    the spin after the running callback; then the node's ``close()`` (if any)
+    runs while the context is still up (it may log), the node is destroyed and
+    the context shut down; exit code 0.
     """
-    import sys
-
-    from rclpy.executors import ExternalShutdownException
-
-    try:
-        rclpy.init(args=args)
-    except Exception as exc:  # rclpy's RCLError: e.g. a params file with broken YAML
-        print(f"{name}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
-        return 2
-    node = None
-    try:
-        node = make_node()
-        executor = make_executor(kind=kind)
-        executor.add_node(node)
-        spin_until_shutdown(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except user_errors as exc:
-        print(f"{name}: error: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            close = getattr(node, "close", None)
-            if close is not None:
-                close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    with StopRequest() as stop:
+        try:
+            session = RosSession(args, stop=stop).__enter__()
+        except Exception as exc:  # rclpy's RCLError: e.g. a params file with broken YAML
+            print(f"{name}: error: {first_line(exc)}", file=sys.stderr)
+            return 2
+        node = executor = None
+        try:
+            node = make_node(context=session.context)
+            executor = make_executor(context=session.context, kind=kind)
+            executor.add_node(node)
+            session.spin(executor)
+        except user_errors as exc:
+            print(f"{name}: error: {exc}", file=sys.stderr)
+            return 2
+        finally:
+            try:
+                if node is not None:
+                    close = getattr(node, "close", None)
+                    if close is not None:
+                        close()
+                    if executor is not None:
+                        executor.shutdown()
+                    node.destroy_node()
+            finally:
+                session.__exit__(None, None, None)
     return 0
