@@ -16,6 +16,7 @@
   <depend>rclpy</depend>
   <depend>std_msgs</depend>
   <depend>diagnostic_msgs</depend>
+  <depend>sensor_msgs</depend>
   <depend>rosgraph_msgs</depend>
   <depend>builtin_interfaces</depend>
   <depend>rcl_interfaces</depend>
@@ -30,6 +31,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
 
   <!-- MCAP container and CDR without rclpy. These rosdep keys may not resolve on
        every distro: pip installs them (pip install mcap rosbags, pinned in

@@ -393,11 +393,99 @@ def bench(seconds: float, domain: int) -> int:
     return 0
 
 
+# --- the JointState monitor stream's cost (issue 10) ------------------------------------
+MONITOR_LISTENER = """
+import sys, time, rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+rclpy.init(domain_id=int(sys.argv[1]))
+node = rclpy.create_node("monitor_listener")
+count = [0]
+node.create_subscription(JointState, "/crank/joint_states",
+                         lambda m: count.__setitem__(0, count[0] + 1),
+                         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+end = time.monotonic() + float(sys.argv[2])
+while time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.05)
+print(count[0], flush=True)
+"""
+
+
+def bench_monitor(seconds: float, domain: int, rates=(0.0, 1000.0), rounds: int = 2) -> None:
+    """Node CPU with monitor_rate 0 and 1000 side by side (alternating, same process).
+
+    Each run: a fresh SimulatorNode with that ``monitor_rate`` on the node's executor,
+    a JointState subscriber in another process, ``seconds`` of window after 1 s of
+    settling; process CPU / wall, and the thread CPU spent in MonitorPublisher.publish.
+    """
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from crank_sim.nodes.executors import make_executor
+    from crank_sim.nodes.simulator_node import SimulatorNode
+
+    results: dict[float, list[tuple[float, float, int]]] = {r: [] for r in rates}
+    load0 = os.getloadavg()
+    for _ in range(rounds):
+        for rate in rates:
+            ctx = Context()
+            rclpy.init(context=ctx, domain_id=domain)
+            node = SimulatorNode(context=ctx, parameter_overrides=[
+                Parameter("monitor_rate", value=rate)])
+            mon_cpu = [0.0]
+            if node.monitor is not None:
+                publish = node.monitor.publish
+
+                def timed(*a, _p=publish, _acc=mon_cpu):
+                    c0 = time.thread_time()
+                    n = _p(*a)
+                    _acc[0] += time.thread_time() - c0
+                    return n
+
+                node.monitor.publish = timed
+            ex = make_executor(context=ctx)
+            ex.add_node(node)
+            listener = subprocess.Popen([sys.executable, "-c", MONITOR_LISTENER, str(domain),
+                                         str(seconds + 4.0)], stdout=subprocess.PIPE, text=True)
+            spin_until(ex, time.monotonic() + 3.0)  # discovery and settling
+            mon_cpu[0] = 0.0
+            w0, c0 = time.monotonic(), time.process_time()
+            sent0 = node.monitor.published if node.monitor else 0
+            spin_until(ex, w0 + seconds)
+            wall = time.monotonic() - w0
+            cpu = (time.process_time() - c0) / wall
+            sent = (node.monitor.published if node.monitor else 0) - sent0
+            results[rate].append((cpu, mon_cpu[0] / wall, sent))
+            received = listener.communicate(timeout=30)[0].strip()
+            node.destroy_node()
+            rclpy.try_shutdown(context=ctx)
+    load1 = os.getloadavg()
+    print(f"\nJointState monitor stream cost (monitor_rate side by side, {rounds} alternating "
+          f"rounds of {seconds:g} s, a JointState subscriber in another process; load "
+          f"{load0[0]:.2f} -> {load1[0]:.2f}):")
+    print(f"  {'monitor_rate':>12}  {'node CPU':>9}  {'in monitor.publish':>18}  msgs/s sent")
+    for rate, rows in results.items():
+        cpu = np.mean([r[0] for r in rows])
+        mon = np.mean([r[1] for r in rows])
+        sent = np.mean([r[2] for r in rows]) / seconds
+        print(f"  {rate:>10g} Hz  {cpu:9.2%}  {mon:18.2%}  {sent:9.0f}"
+              f"   (runs: {', '.join(f'{r[0]:.2%}' for r in rows)})")
+    base = np.mean([r[0] for r in results[rates[0]]])
+    for rate in rates[1:]:
+        extra = np.mean([r[0] for r in results[rate]]) - base
+        print(f"  monitor_rate {rate:g} Hz costs {extra:+.2%} of one core over monitor_rate "
+              f"{rates[0]:g} (last listener count: {received})")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="5 s window instead of 15 s")
     ap.add_argument("--seconds", type=float, default=None, help="measurement window, s")
     ap.add_argument("--domain", type=int, default=None, help="ROS domain id (default: a free one)")
+    ap.add_argument("--no-monitor", action="store_true",
+                    help="skip the monitor_rate 0 vs 1000 comparison")
     ap.add_argument("--helper", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--sleeper", nargs=2, type=float, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -407,7 +495,11 @@ def main() -> int:
         return helper(args.domain)
     sys.stdout.reconfigure(line_buffering=True)  # keep order with the node's log on stderr
     seconds = args.seconds if args.seconds else (5.0 if args.quick else 15.0)
-    return bench(seconds, reserve_domain_id() if args.domain is None else args.domain)
+    domain = reserve_domain_id() if args.domain is None else args.domain
+    rc = bench(seconds, domain)
+    if not args.no_monitor:
+        bench_monitor(min(seconds, 8.0), domain)
+    return rc
 
 
 if __name__ == "__main__":

@@ -101,5 +101,7 @@
     time_scale: 1.0           # 1 = real time; 0 = as fast as possible; != 1 publishes /clock
     status_rate: 20.0         # Hz, speed_rpm and load topics
     diagnostics_rate: 1.0     # Hz, /diagnostics
+    monitor_rate: 1000.0      # Hz, joint_states for Foxglove/PlotJuggler: 1 message per sample
+                              # (passband 0-400 Hz; the viewers handle ~1 kHz of messages well)
     max_catch_up: 0.5         # s, largest lag simulated at once after a stall
     profile: none             # none | idle | runup | step-load (crank_sim run: --profile)

@@ -227,6 +227,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        runtime=False),
     _p("diagnostics_rate", 1.0, "Hz", 0.01, 100.0, "rate of /diagnostics", "node",
        runtime=False),
+    _p("monitor_rate", 1000.0, "Hz", 0.0, 1e5,
+       "JointState monitor stream rate (fs / rate rounded to an integer; anti-alias FIR: "
+       "passband 0.4 x rate, >= 60 dB down from 0.6 x rate); 0 = off", "node", runtime=False),
     ParamSpec("profile", "none", "", "built-in command schedule (none: commands only)",
               choices=("none", *PROFILES), group="node"),
     _p("max_catch_up", 0.5, "s", 0.0, 60.0,

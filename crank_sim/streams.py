@@ -46,6 +46,9 @@ TOPIC_ORDERS_TRANSVERSE = "orders/transverse"
 TOPIC_PEAKS = "spectrum/peaks"
 TOPIC_ENCODER_IAS = "sensors/encoder_ias"
 TOPIC_ACCELEROMETER = "sensors/accelerometer"
+#: Viewer-friendly monitor stream (sensor_msgs/JointState, one message per sample
+#: at ``monitor_rate``; see :func:`joint_state_fields`).
+TOPIC_JOINT_STATES = "joint_states"
 #: Absolute topics (not namespaced).
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_CLOCK = "/clock"
@@ -57,6 +60,7 @@ TYPE_INT64 = "std_msgs/msg/Int64"
 TYPE_STRING = "std_msgs/msg/String"
 TYPE_DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 TYPE_CLOCK = "rosgraph_msgs/msg/Clock"
+TYPE_JOINT_STATE = "sensor_msgs/msg/JointState"
 
 SAMPLE_DIM_LABEL = "sample"
 TIME_COLUMN = "t"
@@ -70,6 +74,20 @@ ENCODER_COLUMNS = (TIME_COLUMN, "ias_rpm")  # instantaneous angular speed at the
 ACCELEROMETER_COLUMNS = (TIME_COLUMN, "accel")  # bearing acceleration, m/s^2
 #: Sensor topic -> its columns.
 SENSOR_COLUMNS = {TOPIC_ENCODER_IAS: ENCODER_COLUMNS, TOPIC_ACCELEROMETER: ACCELEROMETER_COLUMNS}
+
+
+#: JointState array field -> what it carries for every coordinate (Block attribute).
+JOINT_STATE_FIELDS = {"position": "q", "velocity": "qd", "effort": "Q"}
+
+
+def dof_units(name: str) -> dict[str, str]:
+    """SI units of coordinate ``name`` in the monitor stream: position, velocity, effort.
+
+    Angles (names starting ``phi``) are rad, rad/s, N m; displacements m, m/s, N.
+    """
+    if name.startswith("phi"):
+        return {"position": "rad", "velocity": "rad/s", "effort": "N m"}
+    return {"position": "m", "velocity": "m/s", "effort": "N"}
 
 
 def angular_columns(dofs: tuple[str, ...] | list[str]) -> tuple[str, ...]:

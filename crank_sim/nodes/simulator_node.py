@@ -35,6 +35,7 @@ from crank_sim import streams
 from crank_sim.model import assemble
 from crank_sim.nodes.executors import node_main
 from crank_sim.nodes.messages import COMMAND_QOS, LATCHED_QOS, STREAM_QOS, block_to_msg
+from crank_sim.nodes.monitor import MonitorPublisher
 from crank_sim.nodes.params import coerce_types, declare_spec
 from crank_sim.parameters import PARAMETERS, SPECS, ParameterError, Parameters
 from crank_sim.profiles import PROFILES
@@ -107,6 +108,7 @@ class SimulatorNode(Node):
                           if self._own_clock else None)
         self._sensor_pubs: dict[str, Any] = {}
         self._make_sensors()
+        self.monitor = self._make_monitor()
         self.create_subscription(Float64, streams.TOPIC_CMD_SPEED, self._on_speed, COMMAND_QOS)
         self.create_subscription(Float64, streams.TOPIC_CMD_LOAD, self._on_load, COMMAND_QOS)
 
@@ -235,8 +237,22 @@ class SimulatorNode(Node):
             rows = sensor.process(block)
             if len(rows):
                 self._sensor_pubs[topic].publish(block_to_msg(streams.SENSOR_COLUMNS[topic], rows))
+        if self.monitor is not None:
+            self.monitor.publish(block, dofs, self.pacer.epoch_ns)
         self.published_blocks += 1
         self._recent.append(block)
+
+    def _make_monitor(self) -> MonitorPublisher | None:
+        """The JointState monitor stream (None when ``monitor_rate`` is 0)."""
+        rate = self.params["monitor_rate"]
+        if rate <= 0:
+            return None
+        monitor = MonitorPublisher(self, self.fs, rate)
+        if abs(monitor.rate - rate) > 1e-9 * rate:
+            self.get_logger().warning(
+                f"monitor_rate {rate:g} Hz: fs {self.fs:g} Hz is not a multiple of it; "
+                f"publishing joint_states at {monitor.rate:g} Hz (fs / {monitor.factor})")
+        return monitor
 
     def _make_sensors(self) -> None:
         """(Re)create the enabled sensor models and their publishers (same block layout)."""
@@ -379,6 +395,7 @@ class SimulatorNode(Node):
                 "boundary": self.sim.model.boundary,
                 "dofs": ",".join(self.sim.model.dofs),
                 "parameter_state": self.parameter_state,
+                "monitor_rate_hz": f"{self.monitor.rate:g}" if self.monitor else "0",
             }
             level = DiagnosticStatus.OK
             message = "running"
