@@ -228,10 +228,11 @@ class RollingSpectrum:
         self._stft = ShortTimeFFT(
             self.window, cfg.hop, self.fs, fft_mode="onesided2X", scale_to="magnitude"
         )
-        # Frame p0 of ShortTimeFFT then covers x[0:length] exactly (no padding).
+        # Frame p0 of ShortTimeFFT then covers x[0:length] exactly (no padding): its centre
+        # p0 * hop lies at x index p0 * hop + k_offset = mid (k_offset is where t = 0 sits).
         mid = self._stft.m_num_mid
         self._p0 = -(-mid // cfg.hop)
-        self._k_offset = self._p0 * cfg.hop - mid
+        self._k_offset = mid - self._p0 * cfg.hop
         #: Frequency axis (Hz, or orders in the angle domain), length // 2 + 1 bins.
         self.frequencies = self._stft.f
         self.df = self._stft.delta_f
