@@ -95,6 +95,18 @@
     accelerometer_range: 500.0  # m/s^2 full scale (~50 g)
     accelerometer_bits: 16    # ADC resolution: 500 / 2^15 = 0.015 m/s^2 per count
     accelerometer_rate: 10000.0  # Hz, covers the bending modes up to 2.8 kHz with margin
+    wheel_enabled: false      # crank/cam wheel + keyphasor edges (sensors/wheel_edges, UDP)
+    wheel_teeth: 60           # the usual 60-2 trigger wheel: 6 deg pitch
+    wheel_missing: 2          # 60-2: a 3-pitch gap marks the reference position once per turn
+    wheel_gap_angle: -120.0   # deg: first tooth after the gap 20 teeth (120 deg) before TDC 1,
+                              # a common ECU convention (TDC near the 20th tooth after the gap)
+    wheel_station: flywheel   # the ECU's wheel sits at the flywheel end; pulley sees more twist
+    wheel_tooth_error: 5.0e-4 # rad rms (0.03 deg): blanked steel wheel, +-0.1 deg at ~3 sigma
+    wheel_runout: 2.0e-4      # eccentricity / radius: 20 um on a 100 mm radius wheel
+    wheel_keyphasor_angle: 0.0  # deg: once-per-turn mark at cylinder 1 TDC (order tracking)
+    wheel_cam_teeth: 1        # one cam tooth per 720 deg: the phase (cycle) reference
+    wheel_cam_angle: -90.0    # deg in the cycle: 90 deg before firing TDC 1, read before the
+                              # compression TDC so the ECU knows the phase in time
     sensor_seed: 0            # noise seed: equal seeds give equal sensor streams
     # --- simulator node ---
     block_period: 0.01        # s of simulated time per published block (200 samples)
@@ -105,3 +117,10 @@
                               # (passband 0-400 Hz; the viewers handle ~1 kHz of messages well)
     max_catch_up: 0.5         # s, largest lag simulated at once after a stall
     profile: none             # none | idle | runup | step-load (crank_sim run: --profile)
+    # --- UDP output for HIL targets (crank_sim run --udp HOST:PORT) ---
+    udp_target: ""            # HOST:PORT, '' = off (UDP is opt-in: no traffic by default)
+    udp_dtype: float32        # 24-bit mantissa: 1e-7 relative, far below the model's accuracy;
+                              # half the bandwidth of float64 (HIL targets take both)
+    udp_channels: ""          # '' = the displacement channels of both streams
+    udp_max_datagram: 1472    # bytes: one Ethernet frame (MTU 1500 - 20 IP - 8 UDP), no
+                              # IP fragmentation on a bench network

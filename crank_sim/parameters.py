@@ -9,7 +9,7 @@ TwinAir estimates; the config file gives the reasoning for each estimate.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,6 +45,10 @@ class ParamSpec:
     group: str = "model"
     #: Whether a running simulator may change it (re-assembles the model).
     runtime: bool = True
+    #: Free-text strings (no ``choices``): returns the normalised value or raises ValueError.
+    validator: Callable[[str], str] | None = None
+    #: Free-text strings: what is allowed, for messages and the README table.
+    allowed: str = ""
 
     @property
     def kind(self) -> type:
@@ -53,6 +57,8 @@ class ParamSpec:
     def range_text(self) -> str:
         if self.choices:
             return "one of " + ", ".join(self.choices)
+        if self.kind is str:
+            return self.allowed or "any text"
         if self.kind is bool:
             return "true or false"
         return f"[{self.lo:g}, {self.hi:g}] {self.unit}".rstrip()
@@ -70,9 +76,13 @@ class ParamSpec:
                     raise ValueError
                 return bool(value)
             if kind is str:
-                if not isinstance(value, str) or value not in self.choices:
+                if not isinstance(value, str):
                     raise ValueError
-                return value
+                if self.choices:
+                    if value not in self.choices:
+                        raise ValueError
+                    return value
+                return self.validator(value) if self.validator is not None else value
             if isinstance(value, bool):
                 raise ValueError
             num = kind(float(value)) if kind is int else float(value)
@@ -87,6 +97,19 @@ class ParamSpec:
                 f"parameter '{self.name}' = {value!r} is out of range; allowed {self.range_text()}"
             )
         return num
+
+
+def _udp_target(text: str) -> str:
+    from crank_sim.io.udp import parse_target
+
+    return parse_target(text)
+
+
+def _channel_list(text: str) -> str:
+    names = [c.strip() for c in text.split(",")]
+    if text.strip() and not all(n.replace("_", "").isalnum() for n in names):
+        raise ValueError(text)
+    return ",".join(n for n in names if n)
 
 
 def _p(name, default, unit, lo, hi, description, group="model", runtime=True) -> ParamSpec:
@@ -216,6 +239,27 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     _p("accelerometer_rate", 10000.0, "Hz", 1.0, 1e6,
        "accelerometer output rate (4th-order anti-alias low-pass at 0.4 x rate below fs)",
        "sensor"),
+    _p("wheel_enabled", False, "", None, None,
+       "crank/cam wheel and keyphasor edge times from the simulated angle (sensors/wheel_edges)",
+       "sensor"),
+    _p("wheel_teeth", 60, "1/rev", 12, 1000,
+       "crank wheel tooth positions per revolution, missing ones included", "sensor"),
+    _p("wheel_missing", 2, "", 0, 10, "missing teeth forming the reference gap", "sensor"),
+    _p("wheel_gap_angle", -120.0, "deg", -360.0, 360.0,
+       "crank angle of the first tooth after the gap, from cylinder 1 firing TDC", "sensor"),
+    ParamSpec("wheel_station", "flywheel", "", "station the crank wheel and keyphasor sit at",
+              choices=("flywheel", "pulley"), group="sensor"),
+    _p("wheel_tooth_error", 5e-4, "rad", 0.0, 0.05,
+       "rms tooth position error (fixed pattern, repeats every revolution)", "sensor"),
+    _p("wheel_runout", 2e-4, "rad", 0.0, 0.05,
+       "wheel eccentricity / radius: once-per-turn edge shift amplitude", "sensor"),
+    _p("wheel_keyphasor_angle", 0.0, "deg", -360.0, 360.0,
+       "crank angle of the once-per-revolution keyphasor edge, from cylinder 1 firing TDC",
+       "sensor"),
+    _p("wheel_cam_teeth", 1, "1/cycle", 0, 12,
+       "cam wheel teeth per 720 deg cycle, evenly spaced (0 = no cam signal)", "sensor"),
+    _p("wheel_cam_angle", -90.0, "deg", -720.0, 720.0,
+       "crank angle in the 720 deg cycle of the first cam tooth edge", "sensor"),
     _p("sensor_seed", 0, "", 0, 2147483647, "seed of the sensor noise generators", "sensor"),
     # --- simulator node ---
     _p("block_period", 0.01, "s", 0.001, 1.0, "simulated time per published block", "node",
@@ -234,6 +278,19 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               choices=("none", *PROFILES), group="node"),
     _p("max_catch_up", 0.5, "s", 0.0, 60.0,
        "largest lag simulated in one go after a stall; beyond it a gap is reported", "node"),
+    # --- UDP output for HIL targets (crank_sim.io.udp; crank_sim run --udp HOST:PORT) ---
+    ParamSpec("udp_target", "", "", "send the sample stream as UDP datagrams to HOST:PORT "
+              "('' = off)", group="node", runtime=False, validator=_udp_target,
+              allowed="HOST:PORT, [IPv6]:PORT or '' (off)"),
+    ParamSpec("udp_dtype", "float32", "", "UDP sample value type", choices=("float32", "float64"),
+              group="node", runtime=False),
+    ParamSpec("udp_channels", "", "", "comma-separated UDP channels: model coordinates, rpm, "
+              "load, theta ('' = the displacement channels of both streams)", group="node",
+              runtime=False, validator=_channel_list,
+              allowed="comma-separated names (coordinates, rpm, load, theta) or ''"),
+    _p("udp_max_datagram", 1472, "bytes", 64, 65507,
+       "largest UDP datagram, header included (1472 = Ethernet MTU 1500 - IP - UDP)", "node",
+       runtime=False),
 )
 
 #: Keys a params file may hold besides PARAMETERS (declared by rclpy itself).

@@ -325,13 +325,22 @@ class Accelerometer:
         return np.column_stack((grid, codes * lsb))
 
 
-def make_sensors(params: Parameters, model: ModelLike) -> dict[str, EncoderIAS | Accelerometer]:
-    """The enabled sensors keyed by their proposed topic (:data:`TOPIC_ENCODER`, ...)."""
-    out: dict[str, EncoderIAS | Accelerometer] = {}
+def make_sensors(params: Parameters, model: ModelLike) -> dict[str, Any]:
+    """The enabled sensors keyed by their proposed topic (:data:`TOPIC_ENCODER`, ...).
+
+    Includes the crank/cam wheel and keyphasor edges
+    (:class:`crank_sim.signal.wheels.WheelSignals`) when ``wheel_enabled``.
+    """
+    from crank_sim.signal.wheels import WheelSignals
+    from crank_sim.streams import TOPIC_WHEEL_EDGES
+
+    out: dict[str, Any] = {}
     if params["encoder_enabled"]:
         out[TOPIC_ENCODER] = EncoderIAS(params, model)
     if params["accelerometer_enabled"]:
         out[TOPIC_ACCELEROMETER] = Accelerometer(params, model)
+    if params["wheel_enabled"]:
+        out[TOPIC_WHEEL_EDGES] = WheelSignals(params, model)
     return out
 
 
@@ -345,6 +354,7 @@ class ResultBlock:
     Q: np.ndarray
     rpm: np.ndarray
     theta: np.ndarray
+    load: np.ndarray | None = None
 
 
 def result_blocks(result: Any, block_samples: int = 4096) -> Iterator[ResultBlock]:
@@ -363,4 +373,4 @@ def result_blocks(result: Any, block_samples: int = 4096) -> Iterator[ResultBloc
     for a in range(0, t.size, block_samples):
         b = min(a + block_samples, t.size)
         yield ResultBlock(t[a:b], result.q[a:b], result.qd[a:b], result.Q[a:b], result.rpm[a:b],
-                          theta[a:b])
+                          theta[a:b], result.load[a:b])

@@ -49,6 +49,7 @@ TOPIC_ACCELEROMETER = "sensors/accelerometer"
 #: Viewer-friendly monitor stream (sensor_msgs/JointState, one message per sample
 #: at ``monitor_rate``; see :func:`joint_state_fields`).
 TOPIC_JOINT_STATES = "joint_states"
+TOPIC_WHEEL_EDGES = "sensors/wheel_edges"
 #: Absolute topics (not namespaced).
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_CLOCK = "/clock"
@@ -72,8 +73,16 @@ TRANSVERSE_DOFS = ("u_n1", "u_n2", "u_t1", "u_t2")
 #: Sensor streams (crank_sim.sensors), published when enabled: same block layout.
 ENCODER_COLUMNS = (TIME_COLUMN, "ias_rpm")  # instantaneous angular speed at the pulley, rpm
 ACCELEROMETER_COLUMNS = (TIME_COLUMN, "accel")  # bearing acceleration, m/s^2
+#: Crank/cam wheel and keyphasor edges (crank_sim.signal.wheels): one row per edge, ``t`` =
+#: edge time (s since the epoch, between samples, not on the grid), ``signal`` (see
+#: WHEEL_SIGNALS), ``tooth`` (crank: tooth position 0 = first tooth after the gap; cam:
+#: cam tooth; keyphasor: 0). Only leading edges; rows in time order.
+WHEEL_COLUMNS = (TIME_COLUMN, "signal", "tooth")
+#: Values of the ``signal`` column of WHEEL_COLUMNS.
+WHEEL_SIGNALS = {"crank": 0, "cam": 1, "keyphasor": 2}
 #: Sensor topic -> its columns.
-SENSOR_COLUMNS = {TOPIC_ENCODER_IAS: ENCODER_COLUMNS, TOPIC_ACCELEROMETER: ACCELEROMETER_COLUMNS}
+SENSOR_COLUMNS = {TOPIC_ENCODER_IAS: ENCODER_COLUMNS, TOPIC_ACCELEROMETER: ACCELEROMETER_COLUMNS,
+                  TOPIC_WHEEL_EDGES: WHEEL_COLUMNS}
 
 
 #: JointState array field -> what it carries for every coordinate (Block attribute).
@@ -103,6 +112,11 @@ def angular_columns(dofs: tuple[str, ...] | list[str]) -> tuple[str, ...]:
 def transverse_columns() -> tuple[str, ...]:
     """Columns of the transverse stream: ``t, u_n1, u_n2, u_t1, u_t2``."""
     return (TIME_COLUMN, *TRANSVERSE_DOFS)
+
+
+def displacement_channels(dofs: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """The displacement channels of both streams (no ``t``): the UDP default channel set."""
+    return (*angular_columns(dofs)[1:], *transverse_columns()[1:])
 
 
 @dataclass(frozen=True)

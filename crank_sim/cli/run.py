@@ -23,6 +23,36 @@ def _status_line(sim, elapsed: float) -> str:
             f"rtf={sim.real_time_factor():.3f}  blocks={sim.published_blocks}")
 
 
+def _udp_summary(sim) -> str:
+    udp = sim.udp.streamer
+    if udp is None:
+        return ""
+    return f"; udp: {udp.datagrams} datagrams, {udp.send_errors} not sent"
+
+
+def check_udp(params) -> None:
+    """CliError (exit 2) if the UDP channels or the target host are unusable."""
+    import socket
+
+    from crank_sim.cli import CliError
+    from crank_sim.io.udp import resolve_channels, samples_per_datagram, split_target
+    from crank_sim.model import assemble
+    from crank_sim.streams import displacement_channels
+
+    dofs = assemble(params).dofs
+    try:
+        names = resolve_channels(params["udp_channels"], dofs, displacement_channels(dofs))
+        samples_per_datagram(len(names), params["udp_dtype"], params["udp_max_datagram"])
+    except ValueError as exc:
+        raise CliError(f"parameter 'udp_channels': {exc}") from None
+    host, port = split_target(params["udp_target"])
+    try:
+        socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+    except OSError as exc:
+        raise CliError(f"--udp '{params['udp_target']}': cannot resolve host '{host}' "
+                       f"({exc.strerror or exc})") from None
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """Run until ``--duration`` or SIGINT/SIGTERM; always ends with the summary line.
 
@@ -38,7 +68,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     if args.duration is not None and not (0 < args.duration < math.inf):
         raise CliError(f"--duration {args.duration}: allowed (0, inf) s")
-    params = parameters_from_args(args, {"profile": args.profile})  # validated here: exit 2
+    extra = {"profile": args.profile}
+    if args.udp is not None:
+        extra["udp_target"] = args.udp
+    params = parameters_from_args(args, extra)  # validated here: exit 2
+    if params["udp_target"]:
+        check_udp(params)
     with StopRequest() as stop:  # from here on an interrupt never raises
         return _run(args, params, stop)
 
@@ -105,7 +140,7 @@ def _run(args: argparse.Namespace, params, stop) -> int:
                       f"({sim.published_blocks * sim.block_samples / sim.fs:.2f} s of samples), "
                       f"{sim.pacer.deadline_misses} deadline misses, {sim.pacer.gaps} gaps"
                       + (f"; bag: {recorder.bag_dir}" if recorder is not None else "")
-                      + how, flush=True)
+                      + _udp_summary(sim) + how, flush=True)
             if executor is not None:
                 executor.shutdown()
             for node in nodes:
@@ -138,6 +173,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"command schedule (default {DEFAULT_PROFILE})")
     p.add_argument("--record", metavar="DIR", help="record all crank topics to a bag directory")
     p.add_argument("--no-spectrum", action="store_true", help="do not start the spectrum node")
+    p.add_argument("--udp", metavar="HOST:PORT",
+                   help="also send the samples (and wheel edges) as UDP datagrams to HOST:PORT "
+                        "(layout: README 'Feeding HIL rigs and monitoring tools')")
     p.add_argument("--ros-args", nargs=argparse.REMAINDER, default=[], dest="ros_args",
                    help="arguments for rclpy (remaps, log level), e.g. --ros-args -r "
                         "__ns:=/bench1")

@@ -37,6 +37,7 @@ from crank_sim.nodes.executors import node_main
 from crank_sim.nodes.messages import COMMAND_QOS, LATCHED_QOS, STREAM_QOS, block_to_msg
 from crank_sim.nodes.monitor import MonitorPublisher
 from crank_sim.nodes.params import coerce_types, declare_spec
+from crank_sim.nodes.udp_output import UdpOutput
 from crank_sim.parameters import PARAMETERS, SPECS, ParameterError, Parameters
 from crank_sim.profiles import PROFILES
 from crank_sim.realtime import NS, SamplePacer, stream_epoch_ns
@@ -109,6 +110,7 @@ class SimulatorNode(Node):
         self._sensor_pubs: dict[str, Any] = {}
         self._make_sensors()
         self.monitor = self._make_monitor()
+        self.udp = UdpOutput(params, self.sim.model.dofs, self.get_logger())
         self.create_subscription(Float64, streams.TOPIC_CMD_SPEED, self._on_speed, COMMAND_QOS)
         self.create_subscription(Float64, streams.TOPIC_CMD_LOAD, self._on_load, COMMAND_QOS)
 
@@ -213,6 +215,11 @@ class SimulatorNode(Node):
         """Stop simulating and publishing (the node stays up, e.g. to drain a recorder)."""
         self._timer.cancel()
 
+    def destroy_node(self) -> None:
+        """Close the UDP output with the node."""
+        self.udp.close()
+        super().destroy_node()
+
     def _clock_ns(self) -> int:
         """Now on the clock the stream follows (own simulated clock or the node clock)."""
         return self._sim_clock_ns if self._own_clock else self.get_clock().now().nanoseconds
@@ -233,12 +240,16 @@ class SimulatorNode(Node):
                           (self.pub_transverse, streams.transverse_columns())):
             idx = [dofs.index(c) for c in cols[1:]]
             pub.publish(block_to_msg(cols, np.hstack([t, block.q[:, idx]])))
+        edges = None
         for topic, sensor in self._sensors.items():
             rows = sensor.process(block)
             if len(rows):
                 self._sensor_pubs[topic].publish(block_to_msg(streams.SENSOR_COLUMNS[topic], rows))
+            if topic == streams.TOPIC_WHEEL_EDGES:
+                edges = rows
         if self.monitor is not None:
             self.monitor.publish(block, dofs, self.pacer.epoch_ns)
+        self.udp.send(block, self.pacer.epoch_ns, edges)
         self.published_blocks += 1
         self._recent.append(block)
 
@@ -337,6 +348,7 @@ class SimulatorNode(Node):
         else:
             for sensor in self._sensors.values():
                 sensor.set_model(self.sim.model)
+        self.udp.set_model(self.sim.model.dofs)
         if commands:
             self.sim.set_commands(**commands)
         if params["profile"] != self.profile:
@@ -396,6 +408,7 @@ class SimulatorNode(Node):
                 "dofs": ",".join(self.sim.model.dofs),
                 "parameter_state": self.parameter_state,
                 "monitor_rate_hz": f"{self.monitor.rate:g}" if self.monitor else "0",
+                **self.udp.diagnostics(),
             }
             level = DiagnosticStatus.OK
             message = "running"

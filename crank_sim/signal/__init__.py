@@ -1,1 +1,1 @@
-"""Signal processing on the sample streams (no rclpy): decimation, wheels, KPIs."""
+"""Signal processing on the sample streams (no rclpy): decimation, wheel edges, KPIs."""
