@@ -90,10 +90,19 @@ def _progress_bar(enabled: bool):
     return show
 
 
-def write_npz(path: Path, result) -> None:
+def write_npz(path: Path, result, extra_streams: dict | None = None) -> None:
+    """The run's arrays; each sensor stream as ``<name>`` (rows) and ``<name>_columns``.
+
+    ``extra_streams``: relative topic -> (columns, rows), e.g. :func:`sensor_streams`;
+    ``sensors/wheel_edges`` is stored as ``wheel_edges`` and ``wheel_edges_columns``.
+    """
+    streams_npz = {}
+    for topic, (cols, rows) in (extra_streams or {}).items():
+        name = topic.rsplit("/", 1)[-1]
+        streams_npz[name], streams_npz[f"{name}_columns"] = rows, np.array(cols)
     np.savez(path, t=result.t, q=result.q, qd=result.qd, Q=result.Q, rpm=result.rpm,
              load=result.load, dofs=np.array(result.dofs), M=result.M, C=result.C, K=result.K,
-             fs=result.fs, epoch_ns=result.epoch_ns)
+             fs=result.fs, epoch_ns=result.epoch_ns, **streams_npz)
 
 
 def write_csv(path: Path, result) -> None:
@@ -133,7 +142,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                       progress=_progress_bar(sys.stderr.isatty() and not args.json))
     try:
         if suffix == ".npz":
-            write_npz(out, result)
+            write_npz(out, result, sensor_streams(params, result))
         elif suffix == ".csv":
             write_csv(out, result)
         else:

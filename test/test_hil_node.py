@@ -1,0 +1,114 @@
+"""Simulator node in-process: wheel edges on ROS and over UDP are the same rows; UDP samples are
+the published stream values; a bad UDP target leaves the node running with UDP off."""
+
+import importlib.util
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64MultiArray
+
+from crank_sim import streams
+from crank_sim.nodes.messages import msg_to_block
+from crank_sim.nodes.simulator_node import SimulatorNode
+
+ROOT = Path(__file__).resolve().parents[1]
+PROBE_QOS = rclpy.qos.QoSProfile(depth=1000, reliability=rclpy.qos.ReliabilityPolicy.RELIABLE)
+
+
+def _receiver():
+    spec = importlib.util.spec_from_file_location("udp_receiver", ROOT / "examples/udp_receiver.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _node(ros_domain, **overrides):
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    node = SimulatorNode(context=ctx, parameter_overrides=[
+        Parameter(k, value=v) for k, v in overrides.items()])
+    return ctx, node
+
+
+def test_wheel_edges_on_ros_and_udp_are_the_same_rows(ros_domain):
+    rx_mod = _receiver()
+    sock = rx_mod.open_socket("127.0.0.1", 0)
+    sock.setblocking(False)
+    port = sock.getsockname()[1]
+    ctx, node = _node(ros_domain, wheel_enabled=True, udp_target=f"127.0.0.1:{port}",
+                      udp_dtype="float64", speed_rpm=3000.0)
+    try:
+        probe = rclpy.create_node("probe", context=ctx)
+        got = {"edges": [], "angular": []}
+        probe.create_subscription(Float64MultiArray, f"/crank/{streams.TOPIC_WHEEL_EDGES}",
+                                  lambda m: got["edges"].append(msg_to_block(m)), PROBE_QOS)
+        probe.create_subscription(Float64MultiArray, f"/crank/{streams.TOPIC_ANGULAR}",
+                                  lambda m: got["angular"].append(msg_to_block(m)), PROBE_QOS)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        ex.add_node(probe)
+        rx = rx_mod.Receiver(keep=True)
+        end = time.monotonic() + 20
+        while time.monotonic() < end and len(got["angular"]) < 60:
+            ex.spin_once(timeout_sec=0.01)
+            while True:
+                try:
+                    rx.feed(sock.recv(65535))
+                except BlockingIOError:
+                    break
+        node.stop()
+        for _ in range(50):  # drain what is in flight
+            ex.spin_once(timeout_sec=0.01)
+        time.sleep(0.1)
+        while True:
+            try:
+                rx.feed(sock.recv(65535))
+            except BlockingIOError:
+                break
+        assert len(got["angular"]) >= 60
+        cols, _ = got["edges"][0]
+        assert cols == streams.WHEEL_COLUMNS
+        ros_edges = np.vstack([b for _, b in got["edges"]])
+        udp_edges = np.vstack(rx.edge_rows)
+        n = min(len(ros_edges), len(udp_edges))
+        assert n > 100 and rx.edges_lost == 0
+        assert np.array_equal(ros_edges[:n], udp_edges[:n])
+        # UDP samples (float64) equal the published angular stream at the same indices
+        assert rx.lost == 0 and rx.description["channels"][:2] == ["phi_L", "phi_P"]
+        ang = np.vstack([b for _, b in got["angular"]])
+        fs = rx.description["fs"]
+        first, rows = rx.chunks[0]
+        idx = np.rint(ang[:, 0] * fs).astype(np.int64)
+        j = int(np.searchsorted(idx, first))
+        k = min(len(rows), len(idx) - j)
+        assert k > 10 and idx[j] == first
+        assert np.array_equal(rows[:k, 0], ang[j:j + k, 1])
+        diag = node.udp.diagnostics()
+        assert diag["udp_state"].startswith("sending") and diag["udp_send_errors"] == "0"
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        sock.close()
+
+
+def test_bad_udp_channel_leaves_the_node_running_with_udp_off(ros_domain):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        ctx, node = _node(ros_domain, udp_target=f"127.0.0.1:{port}", udp_channels="phi_L,nope")
+        try:
+            assert node.udp.streamer is None and "nope" in node.udp.diagnostics()["udp_state"]
+            ex = SingleThreadedExecutor(context=ctx)
+            ex.add_node(node)
+            end = time.monotonic() + 10
+            while time.monotonic() < end and node.published_blocks < 5:
+                ex.spin_once(timeout_sec=0.01)
+            assert node.published_blocks >= 5
+        finally:
+            node.destroy_node()
+            rclpy.try_shutdown(context=ctx)
