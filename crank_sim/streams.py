@@ -63,6 +63,47 @@ TYPE_DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 TYPE_CLOCK = "rosgraph_msgs/msg/Clock"
 TYPE_JOINT_STATE = "sensor_msgs/msg/JointState"
 
+#: Every topic the nodes publish (relative names resolve in the node namespace) -> type.
+#: Viewer layouts, ``crank_sim echo`` and the exporter read this table.
+PUBLISHED_TYPES = {
+    TOPIC_ANGULAR: TYPE_FLOAT64_MULTI_ARRAY,
+    TOPIC_TRANSVERSE: TYPE_FLOAT64_MULTI_ARRAY,
+    TOPIC_JOINT_STATES: TYPE_JOINT_STATE,
+    TOPIC_SPEED: TYPE_FLOAT64,
+    TOPIC_LOAD: TYPE_FLOAT64,
+    TOPIC_TIME_REFERENCE: TYPE_INT64,
+    TOPIC_SPECTRUM_ANGULAR: TYPE_FLOAT64_MULTI_ARRAY,
+    TOPIC_SPECTRUM_TRANSVERSE: TYPE_FLOAT64_MULTI_ARRAY,
+    TOPIC_ORDERS_ANGULAR: TYPE_FLOAT64_MULTI_ARRAY,
+    TOPIC_ORDERS_TRANSVERSE: TYPE_FLOAT64_MULTI_ARRAY,
+    TOPIC_PEAKS: TYPE_STRING,
+    TOPIC_ENCODER_IAS: TYPE_FLOAT64_MULTI_ARRAY,
+    TOPIC_ACCELEROMETER: TYPE_FLOAT64_MULTI_ARRAY,
+    TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTIC_ARRAY,
+    TOPIC_CLOCK: TYPE_CLOCK,
+}
+#: Topics whose Float64MultiArray is a table over frequency or order (first column).
+TABLE_FIRST_COLUMN = {
+    TOPIC_SPECTRUM_ANGULAR: "f_hz",
+    TOPIC_SPECTRUM_TRANSVERSE: "f_hz",
+    TOPIC_ORDERS_ANGULAR: "order",
+    TOPIC_ORDERS_TRANSVERSE: "order",
+}
+
+
+def resolve(topic: str, namespace: str = DEFAULT_NAMESPACE) -> str:
+    """Absolute name of ``topic`` in ``namespace`` (absolute names are kept)."""
+    if topic.startswith("/"):
+        return topic
+    return f"{namespace.rstrip('/')}/{topic}"
+
+
+def relative(topic: str, namespace: str = DEFAULT_NAMESPACE) -> str:
+    """``topic`` relative to ``namespace`` if it lies in it, else unchanged (absolute)."""
+    prefix = namespace.rstrip("/") + "/"
+    return topic[len(prefix):] if topic.startswith(prefix) else topic
+
+
 SAMPLE_DIM_LABEL = "sample"
 TIME_COLUMN = "t"
 

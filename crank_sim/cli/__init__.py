@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "crank_sim.cli.run",
     "crank_sim.cli.bag",
     "crank_sim.cli.studies",
+    "crank_sim.cli.live",
 )
 
 
