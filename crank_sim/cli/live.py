@@ -125,7 +125,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--load", type=float, metavar="L",
                    help=f"load target, {SPECS['load'].range_text()}")
     p.add_argument("--timeout", type=float, default=30.0, metavar="S",
-                   help="seconds to wait for the target (default 30)")
+                   help="seconds to wait for the target after sending (default 30)")
     p.add_argument("--rpm-tol", type=float, default=0.5, metavar="R",
                    help="speed tolerance, rpm (default 0.5)")
     p.add_argument("--load-tol", type=float, default=0.005, metavar="L",

@@ -26,6 +26,8 @@ from crank_sim.nodes.executors import RosSession
 
 #: Exit codes of the tools.
 OK, TIMEOUT, USAGE = 0, 1, 2
+#: Longest wait for the simulator's command subscriptions (DDS discovery), s.
+DISCOVERY_S = 10.0
 
 
 class ToolError(Exception):
@@ -169,7 +171,9 @@ def command(ros: RosSession, namespace: str, rpm: float | None, load: float | No
             timeout: float, rpm_tol: float, load_tol: float, out=print) -> int:
     """Publish the commands; wait until ``speed_rpm`` / ``load`` report the targets.
 
-    Returns 0 when reached, 1 on timeout (or when no simulator subscribes).
+    ``timeout`` counts from the first command sent; finding the simulator (DDS
+    discovery) may take up to :data:`DISCOVERY_S` before that. Returns 0 when
+    reached, 1 on timeout (or when no simulator subscribes).
     """
     from std_msgs.msg import Float64
 
@@ -187,13 +191,13 @@ def command(ros: RosSession, namespace: str, rpm: float | None, load: float | No
                 Float64, streams.resolve(streams.TOPIC_SPEED if key == "speed_rpm"
                                          else streams.TOPIC_LOAD, namespace),
                 lambda m, k=key: actual.__setitem__(k, float(m.data)), _qos("", ""))
-        start = time.monotonic()
         if not probe.spin_until(lambda: all(p.get_subscription_count() for p in pubs.values()),
-                                timeout):
+                                DISCOVERY_S):
             if ros.ok():
                 print(f"crank_sim cmd: no simulator subscribes to the commands in {namespace} "
-                      f"within {timeout:g} s", file=sys.stderr)
+                      f"within {DISCOVERY_S:g} s", file=sys.stderr)
             return TIMEOUT
+        start = time.monotonic()  # the timeout counts from the first command sent
         tol = {"speed_rpm": rpm_tol, "load": load_tol}
         sent = [-math.inf]
 
@@ -205,8 +209,7 @@ def command(ros: RosSession, namespace: str, rpm: float | None, load: float | No
                 sent[0] = now
             return all(k in actual and abs(actual[k] - v) <= tol[k] for k, v in targets.items())
 
-        left = max(0.0, timeout - (time.monotonic() - start))
-        ok = probe.spin_until(reached, left)
+        ok = probe.spin_until(reached, timeout)
         state = "  ".join(f"{k} {actual.get(k, math.nan):g}" for k in targets)
         if ok:
             out(f"crank_sim cmd: reached {state} after {time.monotonic() - start:.2f} s",
