@@ -11,6 +11,14 @@ Timing modes (parameter ``time_scale``): 1 follows the node clock (wall time,
 or ``/clock`` with ``use_sim_time``); any other value runs on a steady timer,
 advances its own simulated clock ``time_scale`` times faster than the wall
 (0 = as fast as possible) and publishes it on ``/clock``.
+
+Clock changes: ``use_sim_time`` is fixed once the node runs (a change is
+refused with the reason: the stream's time base is chosen at start-up). A
+clock that jumps back more than a block period is survived (the stream goes
+on at once, ``t`` never goes back; logged and counted in ``/diagnostics``);
+one that jumps forward beyond ``max_catch_up`` is a reported gap; while a
+``/clock`` is silent no block is due, and ``/diagnostics`` keeps coming (a
+steady-clock heartbeat) with level WARN "no tick".
 """
 
 from __future__ import annotations
@@ -65,6 +73,7 @@ class SimulatorNode(Node):
         node_kwargs.setdefault("namespace", streams.DEFAULT_NAMESPACE)
         super().__init__(node_name, **node_kwargs)
         self._lock = threading.RLock()
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
         params = self._declare_parameters()
         if params["profile"] != "none":  # start in the profile's first operating point
             speed, load = PROFILES[params["profile"]].command_at(0.0)
@@ -127,6 +136,10 @@ class SimulatorNode(Node):
         self._next_status = self._next_diag = 0.0
         self._started = self._epoch_published = False
         self._restart_clock()
+        self._last_tick_done = time.monotonic()
+        if self._sim_time:  # ticks follow /clock: a silent /clock must not silence diagnostics
+            self._heartbeat = self.create_timer(self._diag_every, self._on_heartbeat,
+                                                clock=Clock(clock_type=ClockType.STEADY_TIME))
         m = self.sim.model
         self.get_logger().info(
             f"simulating {m.ndof} DOF ({m.damper} damper, coupling "
@@ -149,6 +162,7 @@ class SimulatorNode(Node):
         # so timer jitter up to half a period neither delays nor bunches blocks.
         start = self.pacer.due_index(now) - self.block_samples // 2
         self.sim.index, self.pacer.next_index = start, start + 1
+        self.pacer.last_clock_ns = now
         self._profile_start = self._sim_start = self.sim.time
         self._wall_start = self._last_tick_wall = time.monotonic()
 
@@ -191,7 +205,14 @@ class SimulatorNode(Node):
                     step = (wall - self._last_tick_wall) * self.time_scale
                     self._sim_clock_ns += int(min(step, 0.5 * self.params["max_catch_up"]) * NS)
                     self._last_tick_wall = wall
-                blocks, skipped = self.pacer.plan(self._clock_ns())
+                now = self._clock_ns()
+                back = self.pacer.check_clock(now)
+                if back:
+                    self.get_logger().warning(
+                        f"the clock jumped back {back / NS:.6f} s; the stream goes on from t = "
+                        f"{self.sim.time:.6f} s without a pause (t never goes back; "
+                        f"{self.pacer.clock_jumps_back} jump(s) back so far, in /diagnostics)")
+                blocks, skipped = self.pacer.plan(now)
                 if skipped:
                     self.get_logger().warning(
                         f"fell more than max_catch_up behind the clock: {skipped / self.fs:.3f} s"
@@ -199,7 +220,7 @@ class SimulatorNode(Node):
                         "stream, counted in /diagnostics)")
                     self.sim.index = self.pacer.next_index - 1
                 self._run_blocks(blocks)
-            wall = time.monotonic()
+            wall = self._last_tick_done = time.monotonic()
             if wall >= self._next_status:
                 self._next_status = max(self._next_status + self._status_every, wall)
                 self._publish_status()
@@ -312,9 +333,14 @@ class SimulatorNode(Node):
         try:
             updates = {}
             for p in changes:
+                if p.name == "use_sim_time" and bool(p.value) != self._sim_time:
+                    raise ParameterError(
+                        "parameter 'use_sim_time' cannot change while running: the stream's "
+                        "time base (epoch, sample schedule) is fixed at start-up; restart the "
+                        f"node with -p use_sim_time:={str(bool(p.value)).lower()}")
                 spec = SPECS.get(p.name)
                 if spec is None:
-                    continue  # rclpy built-ins such as use_sim_time
+                    continue  # other rclpy built-ins
                 if not spec.runtime and spec.check(p.value) != self.params[p.name]:
                     raise ParameterError(f"parameter '{p.name}' cannot change while running "
                                          "(restart the node with the new value)")
@@ -371,14 +397,21 @@ class SimulatorNode(Node):
         return out
 
     def real_time_factor(self) -> float:
+        """Simulated seconds published per wall second since the start (gaps excluded)."""
         wall = time.monotonic() - self._wall_start
-        return (self.sim.time - self._sim_start) / wall if wall > 0 else 0.0
+        simulated = self.sim.time - self._sim_start - self.pacer.gap_samples / self.fs
+        return simulated / wall if wall > 0 else 0.0
+
+    def _on_heartbeat(self) -> None:
+        """Steady-clock diagnostics while the ticks (on /clock) have stopped."""
+        if time.monotonic() - self._last_tick_done > 2 * self._diag_every:
+            self._publish_diagnostics(stalled=True)
 
     def _publish_status(self) -> None:
         self.pub_speed.publish(Float64(data=self.sim.speed_rpm))
         self.pub_load.publish(Float64(data=self.sim.load))
 
-    def _publish_diagnostics(self) -> None:
+    def _publish_diagnostics(self, stalled: bool = False) -> None:
         with self._lock:
             comp = np.array(self._compute_s) if self._compute_s else np.zeros(1)
             block_s = self.block_samples / self.fs
@@ -392,6 +425,10 @@ class SimulatorNode(Node):
                 "gaps": str(p.gaps),
                 "gap_seconds": f"{p.gap_samples / self.fs:.6f}",
                 "lag_seconds": f"{p.lag_seconds(self._clock_ns()):.6f}",
+                "use_sim_time": str(self._sim_time).lower(),
+                "clock_jumps_back": str(p.clock_jumps_back),
+                "clock_back_seconds": f"{p.clock_back_ns / NS:.6f}",
+                "clock_offset_seconds": f"{p.offset_ns / NS:.6f}",
                 "published_blocks": str(self.published_blocks),
                 "stream_epoch_ns": str(p.epoch_ns),
                 "sample_rate_hz": f"{self.fs:g}",
@@ -412,7 +449,15 @@ class SimulatorNode(Node):
             }
             level = DiagnosticStatus.OK
             message = "running"
-            if p.gaps:
+            if stalled:
+                level, message = DiagnosticStatus.WARN, (
+                    f"no tick for {time.monotonic() - self._last_tick_done:.1f} s: waiting for "
+                    "/clock (use_sim_time)")
+            elif p.clock_jumps_back:
+                level, message = DiagnosticStatus.WARN, (
+                    f"the clock jumped back {p.clock_jumps_back} time(s), "
+                    f"{p.clock_back_ns / NS:.3f} s in all")
+            elif p.gaps:
                 level, message = DiagnosticStatus.WARN, f"{p.gaps} gap(s) in the sample stream"
             elif self.parameter_state != "ok":
                 level, message = DiagnosticStatus.WARN, "a parameter was refused at start-up"
