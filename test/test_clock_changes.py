@@ -21,7 +21,8 @@ FS = 20000.0
 
 @pytest.fixture
 def rig(request):
-    r = Rig(**getattr(request, "param", {}))
+    # monitor off: its JointState stream in this one-process rig would starve the probe
+    r = Rig(**{"monitor_rate": 0.0, **getattr(request, "param", {})})
     r.diags = []
 
     def on_diag(msg):
