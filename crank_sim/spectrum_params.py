@@ -29,6 +29,9 @@ def _c(name, default, choices, description) -> ParamSpec:
 
 SPECTRUM_PARAMETERS: tuple[ParamSpec, ...] = (
     _p("publish_rate", 5.0, "Hz", 0.1, 100.0, "rate of the spectrum, orders and peaks topics"),
+    ParamSpec("channel_topics", True, "",
+              "also publish each channel channel-major on spectrum/<stream>/<channel> and "
+              "orders/<stream>/<channel> (for viewers)", group="spectrum"),
     _c("window", "hann", WINDOWS, "FFT window (flattop: amplitude within 1 % anywhere)"),
     _p("length", 8192, "samples", 64, 524288,
        "FFT frame length; resolution fs / length (0.41 s, 2.44 Hz at 20 kHz)"),

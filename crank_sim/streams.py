@@ -63,32 +63,19 @@ TYPE_DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 TYPE_CLOCK = "rosgraph_msgs/msg/Clock"
 TYPE_JOINT_STATE = "sensor_msgs/msg/JointState"
 
-#: Every topic the nodes publish (relative names resolve in the node namespace) -> type.
-#: Viewer layouts, ``crank_sim echo`` and the exporter read this table.
-PUBLISHED_TYPES = {
-    TOPIC_ANGULAR: TYPE_FLOAT64_MULTI_ARRAY,
-    TOPIC_TRANSVERSE: TYPE_FLOAT64_MULTI_ARRAY,
-    TOPIC_JOINT_STATES: TYPE_JOINT_STATE,
-    TOPIC_SPEED: TYPE_FLOAT64,
-    TOPIC_LOAD: TYPE_FLOAT64,
-    TOPIC_TIME_REFERENCE: TYPE_INT64,
-    TOPIC_SPECTRUM_ANGULAR: TYPE_FLOAT64_MULTI_ARRAY,
-    TOPIC_SPECTRUM_TRANSVERSE: TYPE_FLOAT64_MULTI_ARRAY,
-    TOPIC_ORDERS_ANGULAR: TYPE_FLOAT64_MULTI_ARRAY,
-    TOPIC_ORDERS_TRANSVERSE: TYPE_FLOAT64_MULTI_ARRAY,
-    TOPIC_PEAKS: TYPE_STRING,
-    TOPIC_ENCODER_IAS: TYPE_FLOAT64_MULTI_ARRAY,
-    TOPIC_ACCELEROMETER: TYPE_FLOAT64_MULTI_ARRAY,
-    TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTIC_ARRAY,
-    TOPIC_CLOCK: TYPE_CLOCK,
-}
-#: Topics whose Float64MultiArray is a table over frequency or order (first column).
-TABLE_FIRST_COLUMN = {
-    TOPIC_SPECTRUM_ANGULAR: "f_hz",
-    TOPIC_SPECTRUM_TRANSVERSE: "f_hz",
-    TOPIC_ORDERS_ANGULAR: "order",
-    TOPIC_ORDERS_TRANSVERSE: "order",
-}
+def published_topics(dofs: tuple[str, ...] | list[str], sensors: bool = True) -> dict[str, str]:
+    """Every concrete topic the nodes publish for a model with coordinates ``dofs`` -> type.
+
+    :data:`PUBLISHED_TYPES` plus the per-channel views of the spectrum and order
+    tables (one per channel of each stream); ``sensors=False`` leaves out the
+    sensor streams (published only when enabled).
+    """
+    out = {t: ty for t, ty in PUBLISHED_TYPES.items() if sensors or t not in SENSOR_COLUMNS}
+    channels = {"angular": angular_columns(dofs)[1:], "transverse": transverse_columns()[1:]}
+    for table in TABLE_FIRST_COLUMN:
+        for ch in channels[table.rsplit("/", 1)[1]]:
+            out[channel_view_topic(table, ch)] = TYPE_FLOAT64_MULTI_ARRAY
+    return out
 
 
 def resolve(topic: str, namespace: str = DEFAULT_NAMESPACE) -> str:
@@ -124,6 +111,82 @@ WHEEL_SIGNALS = {"crank": 0, "cam": 1, "keyphasor": 2}
 #: Sensor topic -> its columns.
 SENSOR_COLUMNS = {TOPIC_ENCODER_IAS: ENCODER_COLUMNS, TOPIC_ACCELEROMETER: ACCELEROMETER_COLUMNS,
                   TOPIC_WHEEL_EDGES: WHEEL_COLUMNS}
+
+#: Every topic the nodes publish (relative names resolve in the node namespace) -> type.
+#: Viewer layouts, ``crank_sim echo`` and the exporter read this table.
+PUBLISHED_TYPES = {
+    TOPIC_ANGULAR: TYPE_FLOAT64_MULTI_ARRAY,
+    TOPIC_TRANSVERSE: TYPE_FLOAT64_MULTI_ARRAY,
+    TOPIC_JOINT_STATES: TYPE_JOINT_STATE,
+    TOPIC_SPEED: TYPE_FLOAT64,
+    TOPIC_LOAD: TYPE_FLOAT64,
+    TOPIC_TIME_REFERENCE: TYPE_INT64,
+    TOPIC_SPECTRUM_ANGULAR: TYPE_FLOAT64_MULTI_ARRAY,
+    TOPIC_SPECTRUM_TRANSVERSE: TYPE_FLOAT64_MULTI_ARRAY,
+    TOPIC_ORDERS_ANGULAR: TYPE_FLOAT64_MULTI_ARRAY,
+    TOPIC_ORDERS_TRANSVERSE: TYPE_FLOAT64_MULTI_ARRAY,
+    TOPIC_PEAKS: TYPE_STRING,
+    **dict.fromkeys(SENSOR_COLUMNS, TYPE_FLOAT64_MULTI_ARRAY),  # sensor streams, when enabled
+    TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTIC_ARRAY,
+    TOPIC_CLOCK: TYPE_CLOCK,
+}
+#: Topics whose Float64MultiArray is a table over frequency or order (first column).
+TABLE_FIRST_COLUMN = {
+    TOPIC_SPECTRUM_ANGULAR: "f_hz",
+    TOPIC_SPECTRUM_TRANSVERSE: "f_hz",
+    TOPIC_ORDERS_ANGULAR: "order",
+    TOPIC_ORDERS_TRANSVERSE: "order",
+}
+
+
+#: Label of the bin dimension of a per-channel table (see :func:`channel_view_dims`).
+BIN_DIM_LABEL = "bin"
+
+
+def channel_view_topic(table_topic: str, channel: str) -> str:
+    """Per-channel view of a spectrum/orders table: ``<table_topic>/<channel>``.
+
+    E.g. ``spectrum/angular/phi_L``. Each holds one channel *channel-major* so a
+    viewer can plot it against its axis with two contiguous slices (see
+    :func:`channel_view_dims`).
+    """
+    return f"{table_topic}/{channel}"
+
+
+def is_channel_view(topic: str, namespace: str = DEFAULT_NAMESPACE) -> bool:
+    """Whether ``topic`` (relative or absolute) is a per-channel view of a table topic."""
+    rel = relative(topic, namespace)
+    return any(rel.startswith(t + "/") and "/" not in rel[len(t) + 1:]
+               for t in TABLE_FIRST_COLUMN)
+
+
+def channel_view_dims(axis: str, channel: str, bins: int) -> list[tuple[str, int, int]]:
+    """Layout of a per-channel view: a 2 x ``bins`` row-major array, axis row first.
+
+    ``dim[0]`` label ``"<axis>,<channel>"`` (e.g. ``f_hz,phi_L``) size 2, stride
+    2 bins; ``dim[1]`` label ``bin`` size bins, stride bins. So ``data[0:bins]``
+    is the axis (Hz or order) and ``data[bins:2 bins]`` the amplitudes: in
+    Foxglove (inclusive slices) ``.data[0:K-1]`` against ``.data[K:2K-1]``, K = bins.
+    """
+    return [(f"{axis},{channel}", 2, 2 * bins), (BIN_DIM_LABEL, bins, bins)]
+
+
+def parse_channel_view(dims: list[tuple[str, int, int]], data_offset: int,
+                       data: np.ndarray) -> tuple[str, str, np.ndarray, np.ndarray]:
+    """Unpack a per-channel view: ``(axis_name, channel, axis, values)``; LayoutError if bad."""
+    if len(dims) != 2 or dims[1][0] != BIN_DIM_LABEL:
+        raise LayoutError(f"a channel view has dims ('<axis>,<channel>', 2), ('{BIN_DIM_LABEL}', "
+                          "K)")
+    (l0, rows, s0), (_, k, s1) = dims
+    names = [x.strip() for x in l0.split(",")]
+    if rows != 2 or len(names) != 2 or s1 != k or s0 != 2 * k:
+        raise LayoutError(f"channel view layout ({l0!r}, {rows}, {s0}), (bin, {k}, {s1}) "
+                          "must be 2 x K row-major")
+    arr = np.asarray(data, dtype=np.float64)
+    if data_offset < 0 or arr.size != data_offset + 2 * k:
+        raise LayoutError(f"data has {arr.size} elements, layout needs {data_offset + 2 * k}")
+    body = arr[data_offset:].reshape(2, k)
+    return names[0], names[1], body[0], body[1]
 
 
 #: JointState array field -> what it carries for every coordinate (Block attribute).

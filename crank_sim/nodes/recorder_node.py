@@ -6,7 +6,9 @@ arrive, without deserialising: ``log_time`` = receipt (the middleware's
 ``publish_time`` = the publisher's ``source_timestamp``, MCAP ``sequence`` = the
 publication sequence number. Topics: the ``topics`` parameter, or by default
 every topic under the node's namespace (``/crank`` if the node has none) plus
-``/diagnostics``, discovered every ``discovery_period`` s. Each topic is recorded
+``/diagnostics``, except the per-channel views ``spectrum/<stream>/<channel>``,
+``orders/<stream>/<channel>`` (copies of the tables, for viewers), discovered
+every ``discovery_period`` s. Each topic is recorded
 with its publishers' offered QoS and type hash (from graph introspection) and
 subscribed reliable / transient-local when all publishers offer that (as
 rosbag2 does). Written / dropped counts go to ``/diagnostics``; dropped counts
@@ -170,6 +172,8 @@ class RecorderNode(Node):
     def _wanted(self, name: str) -> bool:
         if self._explicit:
             return name in self._explicit
+        if streams.is_channel_view(name, self._prefix):
+            return False  # per-channel copies of spectrum/*, orders/* (viewers): not recorded
         return name.startswith(self._prefix + "/") or name == streams.TOPIC_DIAGNOSTICS
 
     def _warn_once(self, key: str, text: str) -> None:

@@ -14,6 +14,9 @@ Publishes at ``publish_rate`` (reliable, :data:`~crank_sim.nodes.messages.STREAM
   single-sided peak amplitudes (rad, m) or, with ``scaling=psd``, unit^2/Hz.
 - ``orders/angular``, ``orders/transverse``: columns ``order,<channel>...``,
   orders 0 .. ``max_order`` step 1/(2 ``order_cycles``), amplitudes.
+- ``spectrum/<stream>/<channel>``, ``orders/<stream>/<channel>`` (when
+  ``channel_topics``): the same tables one channel per topic, channel-major
+  (:mod:`crank_sim.nodes.channel_views`), for viewers.
 - ``spectrum/peaks``: ``std_msgs/String`` holding JSON (schema
   :data:`PEAKS_SCHEMA`)::
 
@@ -57,6 +60,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, Float64MultiArray, String
 
+from crank_sim.nodes.channel_views import ChannelViews
 from crank_sim.nodes.executors import node_main
 from crank_sim.nodes.messages import SENSOR_QOS, STREAM_QOS, block_to_msg, msg_to_block
 from crank_sim.nodes.params import coerce_types, declare_spec
@@ -90,7 +94,8 @@ STREAMS: dict[str, tuple[str, str, str]] = {
     "transverse": (TOPIC_TRANSVERSE, TOPIC_SPECTRUM_TRANSVERSE, TOPIC_ORDERS_TRANSVERSE),
 }
 #: Keys whose change only needs a new timer or speed setting, not new analyzers.
-_LIGHT_KEYS = {"publish_rate", "n_peaks", "scaling", "fallback_rpm", "speed_timeout"}
+_LIGHT_KEYS = {"publish_rate", "n_peaks", "scaling", "fallback_rpm", "speed_timeout",
+               "channel_topics"}
 #: A stream time this far (s) behind the newest one means a new stream epoch.
 _EPOCH_JUMP_S = 1.0
 WARN_THROTTLE_S = 5.0
@@ -162,6 +167,7 @@ class SpectrumNode(Node):
                 Float64MultiArray, orders_topic, STREAM_QOS
             )
         self._pub_peaks = self.create_publisher(String, TOPIC_PEAKS, STREAM_QOS)
+        self._views = ChannelViews(self)  # per-channel, channel-major copies for viewers
         self.create_subscription(Float64, TOPIC_SPEED, self._on_speed, SENSOR_QOS)
         self._timer = self.create_timer(1.0 / self._values["publish_rate"], self._publish)
         self.add_on_set_parameters_callback(self._validate_parameters)
@@ -275,14 +281,19 @@ class SpectrumNode(Node):
         scaling = self._values["scaling"]
         streams = {}
         for key, analyzer in self.analyzers.items():
+            views = bool(self._values["channel_topics"])
             spectrum = analyzer.spectrum_table(scaling)
             if spectrum is not None:
-                self._pub_spectrum[key].publish(
-                    block_to_msg(("f_hz", *analyzer.channels), spectrum)
-                )
+                cols = ("f_hz", *analyzer.channels)
+                self._pub_spectrum[key].publish(block_to_msg(cols, spectrum))
+                if views:
+                    self._views.publish(STREAMS[key][1], cols, spectrum)
             orders = analyzer.order_table()
             if orders is not None:
-                self._pub_orders[key].publish(block_to_msg(("order", *analyzer.channels), orders))
+                cols = ("order", *analyzer.channels)
+                self._pub_orders[key].publish(block_to_msg(cols, orders))
+                if views:
+                    self._views.publish(STREAMS[key][2], cols, orders)
             if analyzer.last_t is not None:
                 streams[key] = analyzer.summary(int(self._values["n_peaks"]))
         if not streams:
