@@ -11,7 +11,7 @@ VENV   := .venv
 VPY    := $(VENV)/bin/python
 STAMP  := $(VENV)/.crank_sim-installed
 
-DATA   := resource/crank_sim $(wildcard config/*.yaml launch/*.launch.py)
+DATA   := resource/crank_sim $(wildcard config/*.yaml config/*.json config/*.xml launch/*.launch.py)
 
 # Keep DDS discovery on this host (parallel runs use distinct ROS_DOMAIN_IDs).
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
@@ -54,9 +54,11 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
-# Regenerate the parameter tables in README.md from crank_sim/parameters.py.
+# Regenerate the parameter tables in README.md from crank_sim/parameters.py,
+# and the viewer layouts in config/ from the stream contract.
 docs: $(STAMP)
 	$(VPY) tools/update_readme.py
+	$(VPY) tools/make_layouts.py
 
 bench: $(STAMP)
 	@set -e; found=0; for f in bench/*.py; do \
