@@ -27,6 +27,8 @@ setup(
         "matplotlib",
         "mcap",
         "rosbags",  # CDR without rclpy (batch bags), and bag reading
+        "asammdf",  # MDF4 export (crank_sim/io/mdf.py)
+        "npTDMS",  # TDMS export (crank_sim/io/tdms.py)
     ],
     zip_safe=True,
     maintainer="crank_sim maintainers",

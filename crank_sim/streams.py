@@ -203,6 +203,40 @@ def dof_units(name: str) -> dict[str, str]:
     return {"position": "m", "velocity": "m/s", "effort": "N"}
 
 
+#: Units of stream columns that are not model coordinates (coordinates: see column_unit).
+COLUMN_UNITS = {TIME_COLUMN: "s", "ias_rpm": "rpm", "accel": "m/s^2", "signal": "", "tooth": "",
+                "rpm": "rpm", "load": "", "theta": "rad", "speed_rpm": "rpm", "data": ""}
+#: What each column means, for file formats that carry comments (MDF4, TDMS).
+COLUMN_COMMENTS = {
+    TIME_COLUMN: "time since the stream epoch (epoch_ns), s",
+    "phi_L": "torsion of the flywheel-side end relative to the nominal angle",
+    "phi_P": "torsion of the pulley-side end relative to the nominal angle",
+    "phi_TVD": "damper ring angle relative to the nominal angle",
+    "phi_TVD2": "second damper ring angle relative to the nominal angle (wideband)",
+    "u_n1": "radial bending displacement of crank 1",
+    "u_n2": "radial bending displacement of crank 2",
+    "u_t1": "tangential bending displacement of crank 1",
+    "u_t2": "tangential bending displacement of crank 2",
+    "ias_rpm": "instantaneous angular speed from the pulley encoder",
+    "accel": "bearing acceleration along the sensing direction",
+    "signal": "edge kind: 0 crank tooth, 1 cam tooth, 2 keyphasor",
+    "tooth": "crank tooth position (0 = first after the gap) or cam tooth number",
+    "rpm": "actual speed after ramping", "load": "actual load after ramping (0..1)",
+    "theta": "nominal crank angle in the 720 deg cycle",
+}
+
+
+def column_unit(name: str) -> str:
+    """SI unit of a stream column: coordinates ``phi_*`` rad, ``u_*`` m, else COLUMN_UNITS."""
+    if name in COLUMN_UNITS:
+        return COLUMN_UNITS[name]
+    if name.startswith("phi"):
+        return "rad"
+    if name.startswith("u_"):
+        return "m"
+    return ""
+
+
 def angular_columns(dofs: tuple[str, ...] | list[str]) -> tuple[str, ...]:
     """Columns of the angular stream for a model with DOF names ``dofs``.
 

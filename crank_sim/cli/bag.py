@@ -23,12 +23,32 @@ def _info(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from crank_sim.bag.export import export_topic
     from crank_sim.bag.writer import BagError
+    from crank_sim.io.files import FORMATS
 
+    if args.out.lower().endswith(FORMATS):
+        return _export_file(args)
+    if not args.topic:
+        raise CliError(f"--topic is required for --out {args.out} (.csv, .npz: one topic; "
+                       f"{', '.join(FORMATS)}: all streams)")
     try:
         res = export_topic(args.bag, args.topic, args.out)
     except BagError as exc:
         raise CliError(str(exc)) from None
     print(f"wrote {res['rows']} rows [{','.join(res['columns'])}] to {res['out']}")
+    return 0
+
+
+def _export_file(args: argparse.Namespace) -> int:
+    """Every stream (or ``--topic``) to MDF4 / TDMS."""
+    from crank_sim.bag.writer import BagError
+    from crank_sim.io.files import FileFormatError, export_bag
+
+    try:
+        res = export_bag(args.bag, args.out, [args.topic] if args.topic else None)
+    except (BagError, FileFormatError) as exc:
+        raise CliError(str(exc)) from None
+    groups = ", ".join(f"{g['name']} ({g['rows']} rows)" for g in res["groups"])
+    print(f"wrote {res['out']} ({res['bytes'] / 1e6:.2f} MB): {groups}")
     return 0
 
 
@@ -57,10 +77,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the facts as JSON")
     p.set_defaults(func=_info)
 
-    p = sub.add_parser("export", help="one topic to CSV or NPZ columns (streams unpacked)")
+    p = sub.add_parser("export", help="one topic to CSV or NPZ columns (streams unpacked), "
+                                      "or every stream to MDF4 (.mf4) or TDMS (.tdms)")
     p.add_argument("bag", metavar="DIR", help="bag directory (or a single .mcap file)")
-    p.add_argument("--topic", required=True, metavar="T", help="e.g. /crank/angular_displacement")
-    p.add_argument("--out", required=True, metavar="F", help="output file, .csv or .npz")
+    p.add_argument("--topic", metavar="T", help="e.g. /crank/angular_displacement (required "
+                                                 "for .csv/.npz; .mf4/.tdms: default all)")
+    p.add_argument("--out", required=True, metavar="F",
+                   help="output file: .csv, .npz, .mf4 (ASAM MDF 4.10) or .tdms (NI TDMS)")
     p.set_defaults(func=_export)
 
     p = sub.add_parser("recover", help="rebuild a bag whose recorder was killed")

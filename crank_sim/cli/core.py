@@ -143,6 +143,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     try:
         if suffix == ".npz":
             write_npz(out, result, sensor_streams(params, result))
+        elif suffix in (".mf4", ".tdms"):
+            from crank_sim.io.files import FileFormatError, export_result
+
+            try:
+                export_result(result, out, sensor_streams(params, result))
+            except FileFormatError as exc:
+                raise CliError(f"--out '{out}': {exc}") from None
         elif suffix == ".csv":
             write_csv(out, result)
         else:
@@ -225,7 +232,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_modes)
 
     p = sub.add_parser("simulate", help="batch simulation faster than real time",
-                       description="Batch run; writes .npz, .csv, a bag directory or .mcap.")
+                       description="Batch run; writes .npz, .csv, .mf4 (MDF 4.10), .tdms, a bag "
+                                   "directory or .mcap.")
     p.add_argument("--duration", type=float, required=True, metavar="S", help="simulated s")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--rpm", type=float, metavar="R", help="constant speed, rpm")
@@ -234,6 +242,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fs", type=float, metavar="HZ", help="sample rate, Hz")
     add_model_options(p)
     p.add_argument("--out", required=True, metavar="FILE",
-                   help="output: .npz, .csv, a bag directory, or .mcap")
+                   help="output: .npz, .csv, .mf4, .tdms, a bag directory, or .mcap")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=cmd_simulate)

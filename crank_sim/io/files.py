@@ -1,0 +1,218 @@
+"""Streams of a bag or a batch run to MDF4 (``.mf4``) or TDMS (``.tdms``) files, in chunks.
+
+One pass over the bag: every sample-block topic (``Float64MultiArray`` whose first
+column is ``t``) and every ``Float64`` status topic (``speed_rpm``, ``load``: columns
+``t, <name>``, ``t`` from the log time relative to the epoch) becomes one group; blocks
+are gathered per topic and written about every ``chunk_s`` of stream time, so memory
+holds one chunk per topic, never the bag. Topics with another first column (spectra,
+orders) and other types are skipped and listed. Formats: :mod:`crank_sim.io.mdf`,
+:mod:`crank_sim.io.tdms`.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from crank_sim import streams
+
+FORMATS = (".mf4", ".tdms")
+#: Stream time per written chunk, s (TDMS segments of about 1 s).
+CHUNK_S = 1.0
+#: Rows per chunk at most, whatever the time span (bounds memory for fast streams).
+CHUNK_ROWS = 1 << 18
+
+
+class FileFormatError(ValueError):
+    """Unknown output suffix or a file that cannot be written (message names the path)."""
+
+
+def open_writer(path: str | os.PathLike[str], epoch_ns: int, comment: str) -> Any:
+    """An :class:`~crank_sim.io.mdf.Mf4Writer` or :class:`~crank_sim.io.tdms.TdmsStreamWriter`
+    chosen by the suffix of ``path``."""
+    suffix = Path(path).suffix.lower()
+    if suffix == ".mf4":
+        from crank_sim.io.mdf import Mf4Writer
+
+        return Mf4Writer(path, epoch_ns, comment)
+    if suffix == ".tdms":
+        from crank_sim.io.tdms import TdmsStreamWriter
+
+        return TdmsStreamWriter(path, epoch_ns, comment)
+    raise FileFormatError(f"--out must end in {' or '.join(FORMATS)}, got {Path(path).name}")
+
+
+class _Chunks:
+    """Rows gathered per stream, handed to the writer about every CHUNK_S of stream time."""
+
+    def __init__(self, writer: Any, chunk_s: float) -> None:
+        self.writer, self.chunk_s = writer, chunk_s
+        self.parts: dict[str, list[np.ndarray]] = {}
+        self.meta: dict[str, tuple[tuple[str, ...], float | None]] = {}
+        self.rows: dict[str, int] = {}
+        self.written: dict[str, int] = {}
+
+    def add(self, name: str, columns: tuple[str, ...], rows: np.ndarray,
+            rate: float | None = None) -> None:
+        if name not in self.meta:
+            self.meta[name], self.parts[name], self.rows[name] = (columns, rate), [], 0
+            self.written[name] = 0
+        self.parts[name].append(rows)
+        self.rows[name] += len(rows)
+        first = self.parts[name][0]
+        # a chunk of n samples spans (n - 1) steps: 0.1 % slack makes 1 s at any rate one chunk
+        if rows[-1, 0] - first[0, 0] >= 0.999 * self.chunk_s or self.rows[name] >= CHUNK_ROWS:
+            self.flush(name)
+
+    def flush(self, name: str) -> None:
+        if not self.parts.get(name):
+            return
+        columns, rate = self.meta[name]
+        data = np.vstack(self.parts[name])
+        self.writer.write(name, columns, data, rate=rate)
+        self.written[name] += len(data)
+        self.parts[name], self.rows[name] = [], 0
+
+    def flush_all(self) -> None:
+        for name in list(self.parts):
+            self.flush(name)
+
+
+def _finish(writer: Any, chunks: _Chunks, out: Path) -> dict[str, Any]:
+    chunks.flush_all()
+    try:
+        path = writer.close()
+    except OSError as exc:
+        raise FileFormatError(f"cannot write {out}: {exc.strerror or exc}") from exc
+    return {"out": str(path), "bytes": path.stat().st_size,
+            "groups": [{"name": n, "columns": list(chunks.meta[n][0]), "rows": chunks.written[n]}
+                       for n in chunks.meta]}
+
+
+def export_bag(path: str | os.PathLike[str], out: str | os.PathLike[str],
+               topics: list[str] | None = None, chunk_s: float = CHUNK_S) -> dict[str, Any]:
+    """Write the streams of bag ``path`` (or only ``topics``) to ``out`` (.mf4 / .tdms).
+
+    Returns ``{"out", "bytes", "groups": [{name, columns, rows}], "skipped": [...],
+    "epoch_ns"}``. Raises :class:`crank_sim.bag.writer.BagError` for an unreadable
+    bag or an unknown topic, :class:`FileFormatError` for the output.
+    """
+    from crank_sim.bag.cdr import get_codec, msg_to_block
+    from crank_sim.bag.export import find_epoch_ns
+    from crank_sim.bag.reader import iter_messages, topic_types
+    from crank_sim.bag.writer import BagError
+
+    out = Path(out)
+    if out.suffix.lower() not in FORMATS:
+        raise FileFormatError(f"--out must end in {' or '.join(FORMATS)}, got {out.name}")
+    codec = get_codec()
+    types = topic_types(path)
+    wanted = topics or sorted(types)
+    for t in wanted:
+        if t not in types:
+            raise BagError(f"topic {t} is not in the bag (topics: {', '.join(sorted(types))})")
+    blocks = [t for t in wanted if types[t] == streams.TYPE_FLOAT64_MULTI_ARRAY]
+    scalars = [t for t in wanted if types[t] == streams.TYPE_FLOAT64]
+    skipped = [t for t in wanted if t not in blocks and t not in scalars]
+    epoch = None
+    for t in blocks + scalars:
+        epoch = find_epoch_ns(path, t, codec)
+        if epoch is not None:
+            break
+    epoch = int(epoch or 0)
+    try:
+        writer = open_writer(out, epoch, f"crank_sim bag export of {Path(path).name}")
+    except OSError as exc:
+        raise FileFormatError(f"cannot write {out}: {exc.strerror or exc}") from exc
+    chunks = _Chunks(writer, chunk_s)
+    bad: set[str] = set()
+    try:
+        for m in iter_messages(path, blocks + scalars):
+            if m.topic in bad:
+                continue
+            msg = codec.decode(m.type, m.data)
+            if m.type == streams.TYPE_FLOAT64:
+                row = np.array([[(m.log_time - epoch) / 1e9, float(msg.data)]])
+                chunks.add(m.topic, (streams.TIME_COLUMN, m.topic.rsplit("/", 1)[-1]), row)
+                continue
+            try:
+                cols, block = msg_to_block(msg)
+            except streams.LayoutError:  # spectra, orders: not a t-first sample stream
+                bad.add(m.topic)
+                continue
+            if m.topic in chunks.meta and chunks.meta[m.topic][0] != cols:
+                raise BagError(f"{m.topic}: columns change from {chunks.meta[m.topic][0]} "
+                               f"to {cols}")
+            if len(block):
+                chunks.add(m.topic, cols, block, _grid_rate(block))
+    except BaseException:
+        try:
+            writer.close()
+        finally:
+            out.unlink(missing_ok=True)
+        raise
+    summary = _finish(writer, chunks, out)
+    summary["skipped"] = skipped + sorted(bad)
+    summary["epoch_ns"] = epoch
+    return summary
+
+
+def _grid_rate(block: np.ndarray) -> float | None:
+    """The sample rate of a block whose ``t`` is on a regular grid, else None (edge streams)."""
+    if len(block) < 2:
+        return None
+    dt = np.diff(block[:, 0])
+    step = float(np.median(dt))
+    if step > 0 and np.all(np.abs(dt - step) <= 1e-6 * step):
+        return float(np.round(1.0 / step, 6))
+    return None
+
+
+def export_result(result: Any, out: str | os.PathLike[str],
+                  extra_streams: dict[str, tuple[tuple[str, ...], np.ndarray]] | None = None,
+                  namespace: str = streams.DEFAULT_NAMESPACE,
+                  chunk_s: float = CHUNK_S) -> dict[str, Any]:
+    """Write a batch run (``crank_sim.simulation.SimulationResult``) to ``out`` (.mf4/.tdms).
+
+    Groups (under ``namespace``): ``angular_displacement`` and ``transverse_displacement``
+    (the stream columns), ``operating_point`` (``t, rpm, load`` at every sample) and each
+    of ``extra_streams`` (relative topic -> (columns, rows), e.g. the sensor streams).
+    """
+    out = Path(out)
+    ns = namespace.rstrip("/")
+    dofs = tuple(result.dofs)
+    try:
+        writer = open_writer(out, int(result.epoch_ns), "crank_sim simulate")
+    except OSError as exc:
+        raise FileFormatError(f"cannot write {out}: {exc.strerror or exc}") from exc
+    chunks = _Chunks(writer, chunk_s)
+    t = np.asarray(result.t, dtype=np.float64)
+    fs = float(result.fs)
+    ang, tr = streams.angular_columns(dofs), streams.transverse_columns()
+    grids = {
+        f"{ns}/{streams.TOPIC_ANGULAR}": (ang, [dofs.index(c) for c in ang[1:]]),
+        f"{ns}/{streams.TOPIC_TRANSVERSE}": (tr, [dofs.index(c) for c in tr[1:]]),
+    }
+    step = max(1, int(round(chunk_s * fs)))
+    try:
+        for a in range(0, len(t), step):
+            s = slice(a, a + step)
+            for name, (cols, idx) in grids.items():
+                chunks.add(name, cols, np.column_stack([t[s], result.q[s][:, idx]]), fs)
+            chunks.add(f"{ns}/operating_point", (streams.TIME_COLUMN, "rpm", "load"),
+                       np.column_stack([t[s], result.rpm[s], result.load[s]]), fs)
+        for topic, (cols, rows) in (extra_streams or {}).items():
+            rows = np.asarray(rows, dtype=np.float64)
+            rate = _grid_rate(rows)
+            for a in range(0, len(rows), CHUNK_ROWS):
+                chunks.add(f"{ns}/{topic}", tuple(cols), rows[a:a + CHUNK_ROWS], rate)
+    except BaseException:
+        try:
+            writer.close()
+        finally:
+            out.unlink(missing_ok=True)
+        raise
+    return _finish(writer, chunks, out)

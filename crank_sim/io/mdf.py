@@ -1,0 +1,94 @@
+"""ASAM MDF 4.10 files via asammdf (no rclpy): one channel group per stream, written in chunks.
+
+Each stream (``t`` first, then its channels) becomes one channel group whose master
+channel is ``t`` (s since the stream epoch, asammdf's master ``time``); the channels
+carry their unit and comment (:func:`crank_sim.streams.column_unit`,
+:data:`crank_sim.streams.COLUMN_COMMENTS`), the group its acquisition name (the
+topic) and comment. The file header's start time is the stream epoch; its comment
+holds ``epoch_ns`` exactly. Values are stored as float64, as simulated. The first
+chunk of a stream creates its group, later chunks extend it (asammdf keeps the data
+blocks in a temporary file, not in memory), so a long bag never loads whole.
+"""
+
+from __future__ import annotations
+
+import os
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from crank_sim.streams import COLUMN_COMMENTS, column_unit
+
+
+class Mf4Writer:
+    """Chunked MDF 4.10 writer.
+
+    Args:
+        path: output file (``.mf4``); replaced if it exists.
+        epoch_ns: stream epoch, ns since 1970 (UTC).
+        comment: file comment (what made the file).
+    """
+
+    def __init__(self, path: str | os.PathLike[str], epoch_ns: int, comment: str = "") -> None:
+        from asammdf import MDF
+
+        self.path = Path(path)
+        self.mdf = MDF(version="4.10")
+        self.mdf.header.start_time = datetime.fromtimestamp(epoch_ns // 10**9, tz=UTC)
+        self.mdf.header.comment = f"{comment}; epoch_ns={int(epoch_ns)}".lstrip("; ")
+        self._groups: dict[str, int] = {}
+
+    def write(self, name: str, columns: tuple[str, ...], rows: np.ndarray, comment: str = "",
+              rate: float | None = None) -> None:
+        """Append ``rows`` (N, C) float64 of stream ``name`` (columns ``t`` first)."""
+        from asammdf import Signal
+
+        rows = np.ascontiguousarray(rows, dtype=np.float64)
+        t = rows[:, 0].copy()
+        if name not in self._groups:
+            signals = [Signal(rows[:, j].copy(), t, name=c, unit=column_unit(c),
+                              comment=COLUMN_COMMENTS.get(c, c))
+                       for j, c in enumerate(columns[1:], 1)]
+            text = comment or name
+            if rate:
+                text += f"; sample rate {rate:g} Hz"
+            self.mdf.append(signals, acq_name=name, comment=text, common_timebase=True)
+            self._groups[name] = len(self.mdf.groups) - 1
+            return
+        self.mdf.extend(self._groups[name],
+                        [(t, None)] + [(rows[:, j].copy(), None) for j in range(1, rows.shape[1])])
+
+    def close(self) -> Path:
+        """Write the file and release the temporary data; returns the path."""
+        try:
+            out = self.mdf.save(self.path, overwrite=True)
+        finally:
+            self.mdf.close()
+        return Path(out)
+
+
+def read_mf4(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
+    """``{acquisition name: {"t": master, <channel>: samples, "units": {...}}}`` (for tests).
+
+    Loads everything: meant for checking small files.
+    """
+    from asammdf import MDF
+
+    out: dict[str, dict[str, Any]] = {}
+    with MDF(path) as mdf:
+        for gi, group in enumerate(mdf.groups):
+            name = group.channel_group.acq_name or f"group{gi}"
+            entry: dict[str, Any] = {"units": {}, "comments": {}}
+            master = mdf.masters_db.get(gi)
+            for ci, ch in enumerate(group.channels):
+                if ci == master:
+                    continue
+                sig = mdf.get(group=gi, index=ci)
+                entry.setdefault("t", sig.timestamps)
+                entry[ch.name] = sig.samples
+                entry["units"][ch.name] = sig.unit
+                entry["comments"][ch.name] = sig.comment
+            out[name] = entry
+    return out
