@@ -83,6 +83,13 @@ def _plot(args: argparse.Namespace) -> int:
     if args.out is None and not has_display():
         raise CliError("plot: no display (DISPLAY/WAYLAND_DISPLAY not set); use --out F.png "
                        "for a snapshot, or crank_sim echo")
+    if args.out is not None:
+        from crank_sim.studies.common import FIGURE_SUFFIXES
+
+        if os.path.splitext(args.out)[1].lower() not in FIGURE_SUFFIXES:
+            raise CliError(f"--out '{args.out}': expected a {' or '.join(FIGURE_SUFFIXES)} file")
+    if not (10 <= args.dpi <= 1200):
+        raise CliError(f"--dpi {args.dpi:g}: allowed [10, 1200]")
     if args.duration is not None:
         _check_positive("--duration", args.duration)
     _check_positive("--window", args.window)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +60,32 @@ def _out_file(text: str, suffixes: tuple[str, ...], option: str = "--out") -> Pa
     return path
 
 
+def _figure_options(args: argparse.Namespace):
+    """``figure_options`` from --dpi (and --format for commands writing into a directory)."""
+    from crank_sim.studies.common import figure_options
+
+    if not (math.isfinite(args.dpi) and 10 <= args.dpi <= 1200):
+        raise _error(f"--dpi {args.dpi:g}: allowed [10, 1200]")
+    fmt = getattr(args, "format", None)
+    return figure_options(dpi=args.dpi, suffix=f".{fmt}" if fmt else None)
+
+
+def _figure_file(text: str, option: str = "--out") -> Path:
+    from crank_sim.studies.common import FIGURE_SUFFIXES
+
+    return _out_file(text, FIGURE_SUFFIXES, option)
+
+
+def _add_figure_args(p: argparse.ArgumentParser, directory: bool = False) -> None:
+    from crank_sim.studies.common import DEFAULT_DPI
+
+    p.add_argument("--dpi", type=float, default=DEFAULT_DPI,
+                   help=f"raster resolution, dots per inch (default {DEFAULT_DPI:g})")
+    if directory:
+        p.add_argument("--format", choices=("png", "svg", "pdf"), default="png",
+                       help="picture format (default png)")
+
+
 def parse_orders(text: str) -> tuple[float, ...]:
     """'1,2,4.5' or 'A:B' (step 1) or 'A:B:STEP' -> positive orders; CliError otherwise."""
     try:
@@ -99,13 +126,15 @@ def cmd_study_paper(args: argparse.Namespace) -> int:
         raise _error(f"--duration {args.duration:g}: allowed (0, 600] s")
     Parameters().updated({"fs": args.fs})
     out = _out_dir(args.out)
-    s = paper.run(params, out, rpm=rpm, sweep=sweep, load=load, duration=args.duration,
-                  fs=args.fs)
+    with _figure_options(args):
+        s = paper.run(params, out, rpm=rpm, sweep=sweep, load=load, duration=args.duration,
+                      fs=args.fs)
     if args.json:
         _print_json(s)
         return 0
     f = s["findings"]
-    print(f"wrote {out}/paper_uncoupled.png, {out}/paper_coupled.png, {out}/summary.json")
+    fmt = args.format
+    print(f"wrote {out}/paper_uncoupled.{fmt}, {out}/paper_coupled.{fmt}, {out}/summary.json")
     print(f"coupling off: bending spectra with/without damper differ by "
           f"{f['uncoupled_bending_spectra_max_rel_diff']:.1e} (identical: "
           f"{f['uncoupled_bending_identical']})")
@@ -131,10 +160,11 @@ def cmd_study_faults(args: argparse.Namespace) -> int:
     if rpm < 300:
         raise _error(f"--rpm {rpm:g}: allowed [300, 8000] rpm for the IAS record")
     out = _out_dir(args.out)
-    s = faults_study.run(params, out, aging=args.aging, stiffness_loss=args.stiffness_loss,
-                         misfire_cylinder=args.misfire_cylinder,
-                         misfire_severity=args.misfire_severity, rpm=rpm,
-                         load=_check_load(args.load))
+    with _figure_options(args):
+        s = faults_study.run(params, out, aging=args.aging, stiffness_loss=args.stiffness_loss,
+                             misfire_cylinder=args.misfire_cylinder,
+                             misfire_severity=args.misfire_severity, rpm=rpm,
+                             load=_check_load(args.load))
     if args.json:
         _print_json(s)
         return 0
@@ -142,7 +172,7 @@ def cmd_study_faults(args: argparse.Namespace) -> int:
     def modes(entry: dict) -> str:
         return ", ".join(f"{m['f_hz']:.0f} Hz ({m['dominant']})" for m in entry["torsional_modes"])
 
-    print(f"wrote {out}/faults.png, {out}/faults.json")
+    print(f"wrote {out}/faults.{args.format}, {out}/faults.json")
     print(f"healthy:        torsional modes {modes(s['healthy'])}; anti-resonance "
           f"{s['healthy']['anti_resonances_hz']} Hz")
     print(f"aged rubber:    torsional modes {modes(s['damper_aging'])}; anti-resonance "
@@ -166,9 +196,10 @@ def cmd_campbell(args: argparse.Namespace) -> int:
     params = parameters_from_args(args)
     rpm_range = _speed_range(args.rpm_range, "--rpm-range")
     orders = parse_orders(args.orders)
-    out = _out_file(args.out, (".png",))
+    out = _figure_file(args.out)
     data = campbell(params, rpm_range, orders)
-    plot_campbell(data, out)
+    with _figure_options(args):
+        plot_campbell(data, out)
     if args.json:
         _print_json({"out": str(out), "rpm_range": list(data.rpm_range),
                      "orders": list(data.orders),
@@ -189,7 +220,7 @@ def cmd_waterfall(args: argparse.Namespace) -> int:
     from crank_sim.studies import waterfall as wf
 
     params = parameters_from_args(args)
-    out = _out_file(args.out, (".png",))
+    out = _figure_file(args.out)
     names = tuple(x.strip() for x in args.channels.split(",") if x.strip())
     allowed = ("twist", "phi_L", "phi_P", "u_n1", "u_n2", "u_t1", "u_t2")
     if not names or any(n not in allowed for n in names):
@@ -218,7 +249,12 @@ def cmd_waterfall(args: argparse.Namespace) -> int:
         raise _error("no complete order frame: the run is too short or too slow")
     model = assemble(params)
     data.modes = [(m.frequency_hz, m.dominant(model.dofs)) for m in damped_modes(model)]
-    wf.plot_waterfall(data, out)
+    if data.rpm.size == 1:
+        print(f"crank_sim: warning: waterfall: the input has a single speed bin "
+              f"({data.rpm[0]:.0f} rpm), so the map is one row; use a run-up (--sweep, or a bag "
+              "whose speed varies)", file=sys.stderr)
+    with _figure_options(args):
+        wf.plot_waterfall(data, out)
     s = {"out": str(out), **data.summary()}
     if args.json:
         _print_json(s)
@@ -238,7 +274,7 @@ def cmd_tune_damper(args: argparse.Namespace) -> int:
     params = parameters_from_args(args)
     rpm_range = _speed_range(args.rpm_range, "--rpm-range")
     out = _out_file(args.out, (".yaml", ".yml"))
-    plot = _out_file(args.plot, (".png",), "--plot") if args.plot else None
+    plot = _figure_file(args.plot, "--plot") if args.plot else None
     res = tune_damper(params, args.target, rpm_range, _check_load(args.load), args.objective)
     d = res.as_dict()
     dh = res.den_hartog
@@ -250,7 +286,8 @@ def cmd_tune_damper(args: argparse.Namespace) -> int:
     try:
         write_params_yaml(out, res.tuned, comment)
         if plot is not None and res.curves:
-            plot_tuning(res, plot)
+            with _figure_options(args):
+                plot_tuning(res, plot)
     except OSError as exc:
         raise _error(f"cannot write ({exc.strerror or exc})") from None
     d["out"] = str(out)
@@ -295,6 +332,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="sample rate (default 10000)")
     add_model_options(q)
     q.add_argument("--json", action="store_true", help="print summary.json to stdout")
+    _add_figure_args(q, directory=True)
     q.set_defaults(func=cmd_study_paper)
 
     q = studies.add_parser(
@@ -315,24 +353,28 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--load", type=float, default=1.0, metavar="L", help="load 0..1 (default 1)")
     add_model_options(q)
     q.add_argument("--json", action="store_true", help="print faults.json to stdout")
+    _add_figure_args(q, directory=True)
     q.set_defaults(func=cmd_study_faults)
 
     p = sub.add_parser("campbell", help="Campbell diagram: natural frequencies vs speed",
                        description="Natural frequencies vs speed with engine-order lines and "
                                    "crossing points (critical speeds), plus a crossing table.")
-    p.add_argument("--out", required=True, metavar="F.png", help="output PNG")
+    p.add_argument("--out", required=True, metavar="F.png",
+                   help="output picture: .png, .svg or .pdf")
     p.add_argument("--rpm-range", default="750:6500", metavar="A:B",
                    help="speed range, rpm (default 750:6500)")
     p.add_argument("--orders", default="0.5:12:0.5", metavar="LIST",
                    help="engine orders: '1,2,4.5' or 'A:B[:STEP]' (default 0.5:12:0.5)")
     add_model_options(p)
     p.add_argument("--json", action="store_true", help="print modes and crossings as JSON")
+    _add_figure_args(p)
     p.set_defaults(func=cmd_campbell)
 
     p = sub.add_parser("waterfall", help="order/rpm/amplitude map of a run-up",
                        description="Order waterfall of the angular and transverse displacement "
                                    "from a batch run-up (default) or a recorded bag (--bag).")
-    p.add_argument("--out", required=True, metavar="F.png", help="output PNG")
+    p.add_argument("--out", required=True, metavar="F.png",
+                   help="output picture: .png, .svg or .pdf")
     p.add_argument("--bag", metavar="PATH", help="read a bag (directory or .mcap) instead")
     p.add_argument("--namespace", default="/crank", metavar="NS",
                    help="stream namespace in the bag (default /crank)")
@@ -350,6 +392,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="highest order shown (default 12)")
     add_model_options(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary")
+    _add_figure_args(p)
     p.set_defaults(func=cmd_waterfall)
 
     p = sub.add_parser("tune-damper", help="Den Hartog start, then numeric damper tuning",
@@ -365,8 +408,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="engine-order response over the speeds (default) or receptance peak")
     p.add_argument("--out", default="tuned_damper.yaml", metavar="F.yaml",
                    help="params YAML to write (default tuned_damper.yaml)")
-    p.add_argument("--plot", metavar="F.png", help="also plot response vs speed before/after")
+    p.add_argument("--plot", metavar="F.png",
+                   help="also plot response vs speed before/after (.png, .svg or .pdf)")
     add_model_options(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    _add_figure_args(p)
     p.set_defaults(func=cmd_tune_damper)
 

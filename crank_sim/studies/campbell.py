@@ -78,7 +78,7 @@ def crossing_table(data: CampbellData) -> str:
 
 
 def plot_campbell(data: CampbellData, path: str | Path, title: str = "") -> Path:
-    """Campbell diagram PNG: modes (horizontal), order rays, crossing markers."""
+    """Campbell diagram (PNG/SVG/PDF by suffix): modes, order rays, crossings; legend explains."""
     plt = pyplot()
     lo, hi = data.rpm_range
     f_top = 1.08 * max(data.orders) * hi / 60.0
@@ -108,8 +108,20 @@ def plot_campbell(data: CampbellData, path: str | Path, title: str = "") -> Path
     for cr in data.crossings:
         filled = cr.excitation == "torque"
         ax.plot(cr.rpm, cr.f_hz, "o", ms=5, mfc="k" if filled else "w", mec="k", zorder=3)
+    # legend: what each kind of line and marker means (proxies, no data)
+    for key, text in (("phi", "natural frequency, torsional / driveline mode"),
+                      ("u_t", "natural frequency, tangential bending mode"),
+                      ("u_n", "natural frequency, radial bending mode")):
+        if any(d.startswith(key) and f <= f_top
+               for f, d in zip(data.frequencies_hz, data.dominant)):
+            ax.plot([], [], color=colors[key], lw=1.6, label=text)
+    ax.plot([], [], color="0.45", lw=0.9, label="engine order k: f = k rpm / 60 (integer)")
+    if any(not float(k).is_integer() for k in data.orders):
+        ax.plot([], [], color="0.75", lw=0.6, ls="--", label="half order (pin forces only)")
     ax.plot([], [], "o", mfc="k", mec="k", label="crossing, integer order (summed torque)")
     ax.plot([], [], "o", mfc="w", mec="k", label="crossing, half order (pin forces)")
+    if lo > 0:
+        ax.fill_between([], [], color="0.93", label="below the speed range")
     ax.axvspan(0, lo, color="0.93", zorder=0)
     ax.set_xlim(0, hi * 1.04)
     ax.set_ylim(0, f_top)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -33,10 +35,51 @@ def pyplot():
     return plt
 
 
-def save_figure(fig: Any, path: str | Path, dpi: int = 80) -> Path:
-    """Write ``fig`` as PNG (small: modest dpi, optimised palette-free) and close it."""
+#: Picture formats every plot command writes, chosen by the output file's suffix.
+FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
+#: Raster resolution of PNGs (and of rasterised layers in SVG/PDF), dots per inch.
+DEFAULT_DPI = 150.0
+#: Set by :func:`figure_options` (the CLI's --dpi / --format) for the studies' own files.
+_OPTIONS: dict[str, Any] = {"dpi": None, "suffix": None}
+#: Reproducible files: no software version or date in the metadata.
+_METADATA = {".png": {"Software": None}, ".svg": {"Date": None},
+             ".pdf": {"CreationDate": None, "ModDate": None}}
+
+
+@contextmanager
+def figure_options(dpi: float | None = None, suffix: str | None = None) -> Iterator[None]:
+    """Within the block, :func:`save_figure` uses ``dpi`` and writes ``suffix`` files.
+
+    ``suffix`` (``.png``, ``.svg`` or ``.pdf``) replaces the suffix of the file
+    names a study picks itself (``paper_coupled.png`` -> ``paper_coupled.svg``).
+    """
+    old = dict(_OPTIONS)
+    _OPTIONS.update(dpi=dpi, suffix=suffix)
+    try:
+        yield
+    finally:
+        _OPTIONS.update(old)
+
+
+def figure_path(path: str | Path) -> Path:
+    """``path`` with the suffix chosen by :func:`figure_options`, if any."""
     path = Path(path)
-    fig.savefig(path, dpi=dpi, bbox_inches="tight", metadata={"Software": None})
+    return path.with_suffix(_OPTIONS["suffix"]) if _OPTIONS["suffix"] else path
+
+
+def save_figure(fig: Any, path: str | Path, dpi: float | None = None) -> Path:
+    """Write ``fig`` as PNG, SVG or PDF (by the suffix of ``path``) and close it.
+
+    ``dpi``: raster resolution (default: the :func:`figure_options` value, else
+    :data:`DEFAULT_DPI`). Returns the path written (its suffix may have been
+    replaced by :func:`figure_options`).
+    """
+    path = figure_path(path)
+    suffix = path.suffix.lower()
+    if suffix not in FIGURE_SUFFIXES:
+        raise ValueError(f"{path}: pictures are {', '.join(FIGURE_SUFFIXES)}")
+    dpi = dpi if dpi is not None else (_OPTIONS["dpi"] or DEFAULT_DPI)
+    fig.savefig(path, dpi=dpi, bbox_inches="tight", metadata=_METADATA[suffix])
     pyplot().close(fig)
     return path
 

@@ -181,7 +181,7 @@ def _plot(curves: dict[str, Any], summary: dict[str, Any], path: Path) -> None:
     ax.bar(o[sel] + w / 2, a_mf[sel], w, color="tab:red", label="fault")
     ax.set_yscale("log")
     ax.set_ylim(max(min(a_ok[sel].min(), a_mf[sel].min()), 1e-3), None)
-    ax.set_xlabel("engine order")
+    ax.set_xlabel("engine order [-]")
     ax.set_ylabel("IAS order amplitude [rpm]")
     ax.set_title(f"misfire cyl. {m['cylinder']} at {m['rpm']:g} rpm: half orders in the IAS",
                  fontsize=10)

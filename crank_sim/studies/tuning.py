@@ -299,7 +299,7 @@ def plot_tuning(result: TuneResult, path: str | Path) -> Path:
     c = result.curves
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
     panels = ((axes[0], "twist", "shaft twist phi_L - phi_P", 1e3, "mrad"),
-              (axes[1], "u_t", "tangential bending max(u_t1, u_t2)", 1e6, "um"))
+              (axes[1], "u_t", "tangential bending max(u_t1, u_t2)", 1e6, "µm"))
     for ax, key, label, scale, u in panels:
         ax.plot(c["rpm"], c[f"{key}_none"] * scale, color="0.6", lw=1.0, ls="--",
                 label="no damper")

@@ -146,13 +146,20 @@ def plot_waterfall(data: WaterfallData, path: str | Path, title: str = "",
             if (name.startswith("u_") and not dom.startswith("u_t")) or f <= 0:
                 continue
             r = np.linspace(edges_r[0], edges_r[-1], 200)
-            ax.plot(60.0 * f / r, r, ls="--", color="w", lw=0.8, alpha=0.8)
+            ax.plot(60.0 * f / r, r, ls="--", color="w", lw=0.8, alpha=0.8,
+                    label=None if ax.get_legend_handles_labels()[0] else
+                    "order = 60 f_n / rpm: a natural frequency f_n")
         ax.set_xlim(0, o[-1] + do / 2)
         ax.set_ylim(edges_r[0], edges_r[-1])
-        ax.set_xlabel("engine order")
+        ax.set_xlabel("engine order [-]")
         ax.set_ylabel("speed [rpm]")
+        if ax.get_legend_handles_labels()[0]:
+            leg = ax.legend(loc="upper right", fontsize=7, facecolor="0.25", framealpha=0.8)
+            for text in leg.get_texts():
+                text.set_color("w")
         ax.set_title(f"{LABELS.get(name, name)}\n0 dB = {top:.3g} {unit(name)}", fontsize=10)
-        fig.colorbar(mesh, ax=ax, label="amplitude [dB]", shrink=0.85)
+        fig.colorbar(mesh, ax=ax, label="order amplitude [dB re the 0 dB value above]",
+                     shrink=0.85)
     fig.suptitle(title or f"Order waterfall ({data.source}); dashed: order = 60 f_n / rpm",
                  fontsize=11)
     fig.tight_layout()
