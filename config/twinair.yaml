@@ -124,3 +124,17 @@
     udp_channels: ""          # '' = the displacement channels of both streams
     udp_max_datagram: 1472    # bytes: one Ethernet frame (MTU 1500 - 20 IP - 8 UDP), no
                               # IP fragmentation on a bench network
+    # --- command safety for HIL (start-up only: no client on the domain can raise them) ---
+    speed_limit_rpm: 8000.0   # rpm, the whole command range by default; set the rig's limit
+                              # (TwinAir red line ~6250 rpm, a dyno's rating may be lower)
+    max_speed_rate_limit: 10000.0  # rpm/s: a TwinAir free-revs at ~5000-8000 rpm/s at full
+                              # throttle without load, a dyno-held engine slower: faster ramps
+                              # are not physical and would only be a client's mistake
+    load_limit: 1.0           # full load allowed by default; lower it to protect a rig
+    command_timeout: 0.0      # s, watchdog off by default (a stand-alone run has no commands);
+                              # for HIL set ~5-10x the controller's command period (e.g. 0.5 s
+                              # at 20 Hz) so one late message does not trip it
+    safe_speed_rpm: 1000.0    # rpm, watchdog safe state: idle-like speed (the node's start
+                              # speed, above the ~850 rpm idle of the TwinAir), load 0
+    command_source: ""        # '' = commands from any node; '/bench/controller' = only that
+                              # node (by publisher gid: Kilted; on Jazzy all are refused)

@@ -105,6 +105,15 @@ def _udp_target(text: str) -> str:
     return parse_target(text)
 
 
+def _node_name(text: str) -> str:
+    """'' or a fully qualified node name (``/ns/name``: letters, digits, _ and /)."""
+    text = text.strip()
+    if text and (not text.startswith("/") or text.endswith("/")
+                 or not text.replace("/", "").replace("_", "").isalnum()):
+        raise ValueError(text)
+    return text
+
+
 def _channel_list(text: str) -> str:
     names = [c.strip() for c in text.split(",")]
     if text.strip() and not all(n.replace("_", "").isalnum() for n in names):
@@ -291,6 +300,26 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     _p("udp_max_datagram", 1472, "bytes", 64, 65507,
        "largest UDP datagram, header included (1472 = Ethernet MTU 1500 - IP - UDP)", "node",
        runtime=False),
+    # --- command safety for HIL (crank_sim.nodes.command_guard; start-up only) ---
+    _p("speed_limit_rpm", 8000.0, "rpm", 0.0, 8000.0,
+       "highest speed commands, the speed_rpm parameter and profiles may ask for", "safety",
+       runtime=False),
+    _p("max_speed_rate_limit", 10000.0, "rpm/s", 1e-3, 1e6,
+       "highest max_speed_rate accepted (at start-up it is lowered to this)", "safety",
+       runtime=False),
+    _p("load_limit", 1.0, "", 0.0, 1.0,
+       "highest load commands, the load parameter and profiles may ask for", "safety",
+       runtime=False),
+    _p("command_timeout", 0.0, "s", 0.0, 3600.0,
+       "watchdog: this long without a valid command (once commands came) ramps to "
+       "safe_speed_rpm and load 0, WARN in /diagnostics; 0 = off", "safety", runtime=False),
+    _p("safe_speed_rpm", 1000.0, "rpm", 0.0, 8000.0,
+       "speed of the watchdog's safe state (load 0), capped by speed_limit_rpm", "safety",
+       runtime=False),
+    ParamSpec("command_source", "", "", "fully qualified name of the only node whose commands "
+              "are taken, by publisher gid (Kilted rclpy; on Jazzy all are refused); '' = any",
+              group="safety", runtime=False, validator=_node_name,
+              allowed="'' or a node name such as /bench/controller"),
 )
 
 #: Keys a params file may hold besides PARAMETERS (declared by rclpy itself).

@@ -82,7 +82,14 @@ def _run(args: argparse.Namespace, params, stop) -> int:
     from rclpy.parameter import Parameter
 
     from crank_sim.cli import CliError
-    from crank_sim.nodes.executors import RosSession, first_line, make_executor
+    from crank_sim.nodes.executors import (
+        RosSession,
+        create_quietly,
+        first_line,
+        make_executor,
+        node_error_text,
+        rcl_error,
+    )
     from crank_sim.nodes.simulator_node import SimulatorNode
 
     overrides = [Parameter(k, value=v) for k, v in params.values.items()]
@@ -96,7 +103,11 @@ def _run(args: argparse.Namespace, params, stop) -> int:
     recorder = sim = executor = None
     try:
         ctx = session.context
-        sim = SimulatorNode(context=ctx, parameter_overrides=overrides)
+        try:
+            sim = create_quietly(lambda: SimulatorNode(context=ctx,
+                                                       parameter_overrides=overrides))
+        except rcl_error() as exc:
+            raise CliError(node_error_text(exc)) from None
         nodes.append(sim)
         if not args.no_spectrum:
             from crank_sim.nodes.spectrum_node import SpectrumNode

@@ -163,6 +163,39 @@ def spin_until_shutdown(executor: Executor, context=None, duration: float | None
             on_idle()
 
 
+def rcl_error() -> type[BaseException]:
+    """rclpy's ``RCLError`` (raised by rcl calls, e.g. node creation)."""
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+
+    return rclpy_implementation.RCLError
+
+
+def node_error_text(exc: BaseException) -> str:
+    """One line for a node rcl could not create, with the fix for missing security plugins."""
+    text = " ".join(str(exc).split("\n")[:1]).strip()
+    if "security" in str(exc).lower():
+        text += (" (ROS_SECURITY_ENABLE=true needs DDS security plugins: the pip Fast DDS "
+                 "wheels have none; use a ROS 2 install from /opt/ros, or unset "
+                 "ROS_SECURITY_ENABLE)")
+    return f"cannot create the node: {text}"
+
+
+def create_quietly(make: Callable[[], object]) -> object:
+    """``make()`` with rclpy's RuntimeWarnings held back unless it succeeds.
+
+    A node rcl refuses (e.g. security without plugins) also warns "Failed to
+    fini rosout publisher"; that is noise next to the one-line error.
+    """
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        node = make()
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return node
+
+
 def first_line(exc: BaseException) -> str:
     """The first line of an exception's text (rcl errors carry a C backtrace)."""
     text = str(exc).strip()
@@ -175,7 +208,8 @@ def node_main(name: str, make_node, args: list[str] | None = None, kind: str | N
 
     ``make_node(context=...)`` builds the node. A params file rcl cannot
     parse, or an error in ``user_errors`` raised while building the node, is
-    one line ``<name>: error: ...`` and exit code 2. SIGINT and SIGTERM end
+    one line ``<name>: error: ...`` and exit code 2, as is a node rcl cannot
+    create (e.g. ``ROS_SECURITY_ENABLE=true`` without security plugins). SIGINT and SIGTERM end
     the spin after the running callback; then the node's ``close()`` (if any)
     runs while the context is still up (it may log), the node is destroyed and
     the context shut down; exit code 0.
@@ -188,7 +222,11 @@ def node_main(name: str, make_node, args: list[str] | None = None, kind: str | N
             return 2
         node = executor = None
         try:
-            node = make_node(context=session.context)
+            try:
+                node = create_quietly(lambda: make_node(context=session.context))
+            except rcl_error() as exc:
+                print(f"{name}: error: {node_error_text(exc)}", file=sys.stderr)
+                return 2
             executor = make_executor(context=session.context, kind=kind)
             executor.add_node(node)
             session.spin(executor)

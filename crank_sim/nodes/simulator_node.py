@@ -27,6 +27,7 @@ import sys
 import threading
 import time
 from collections import deque
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -41,6 +42,7 @@ from std_msgs.msg import Float64, Float64MultiArray, Int64
 
 from crank_sim import streams
 from crank_sim.model import assemble
+from crank_sim.nodes.command_guard import SAFE_LOAD, CommandGuard, fully_qualified
 from crank_sim.nodes.executors import node_main
 from crank_sim.nodes.messages import COMMAND_QOS, LATCHED_QOS, STREAM_QOS, block_to_msg
 from crank_sim.nodes.monitor import MonitorPublisher
@@ -75,8 +77,11 @@ class SimulatorNode(Node):
         self._lock = threading.RLock()
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
         params = self._declare_parameters()
+        self.guard = CommandGuard({s.name: params[s.name] for s in PARAMETERS
+                                   if s.group == "safety"})
+        params = self._apply_start_limits(params)
         if params["profile"] != "none":  # start in the profile's first operating point
-            speed, load = PROFILES[params["profile"]].command_at(0.0)
+            speed, load = self.guard.clamp(*PROFILES[params["profile"]].command_at(0.0))
             params = params.updated({"speed_rpm": speed, "load": load})
         self.params = params
         self._pending: dict[str, Any] = {}
@@ -120,8 +125,11 @@ class SimulatorNode(Node):
         self._make_sensors()
         self.monitor = self._make_monitor()
         self.udp = UdpOutput(params, self.sim.model.dofs, self.get_logger())
-        self.create_subscription(Float64, streams.TOPIC_CMD_SPEED, self._on_speed, COMMAND_QOS)
-        self.create_subscription(Float64, streams.TOPIC_CMD_LOAD, self._on_load, COMMAND_QOS)
+        self._cmd_subs = {  # callbacks with MessageInfo: the publisher gid for command_source
+            key: self.create_subscription(Float64, topic, partial(self._on_command, key),
+                                          COMMAND_QOS)
+            for key, topic in (("speed_rpm", streams.TOPIC_CMD_SPEED),
+                               ("load", streams.TOPIC_CMD_LOAD))}
 
         period = params["block_period"]
         if self._own_clock:  # paced by the wall, whatever the simulated clock does
@@ -184,11 +192,23 @@ class SimulatorNode(Node):
             self.set_parameters([Parameter(s.name, value=s.default) for s in PARAMETERS])
         return params
 
+    def _apply_start_limits(self, params: Parameters) -> Parameters:
+        """Start-up values above a safety limit are lowered to it, loudly."""
+        changes, notes = self.guard.clamp_start(params.values)
+        for note in notes:
+            self.get_logger().error(note)
+            self.parameter_state = note
+        if changes:
+            self.set_parameters([Parameter(k, value=v) for k, v in changes.items()])
+            params = params.updated(changes)
+        return params
+
     # --- main loop -------------------------------------------------------------------
     def _tick(self) -> None:
         with self._lock:
             if self._pending:
                 self._reconfigure()
+            self._watchdog()
             if not self._started:
                 self._started = True
                 self._restart_clock()  # the stream starts at the first tick, not at set-up
@@ -298,35 +318,61 @@ class SimulatorNode(Node):
         if self.profile == "none" or self.external_command:
             return
         speed, load = PROFILES[self.profile].command_at(self.sim.time - self._profile_start)
+        speed, load = self.guard.clamp(speed, load)
         self.sim.set_commands(speed_rpm=speed, load=load)
 
     # --- commands ----------------------------------------------------------------------
-    def _command(self, key: str, value: float) -> None:
+    def _command(self, key: str, value: float, info: dict | None = None) -> None:
         spec = SPECS[key]
+        topic = streams.TOPIC_CMD_SPEED if key == "speed_rpm" else streams.TOPIC_CMD_LOAD
+        if not self.guard.source_ok(info, lambda: self._command_publishers(key)):
+            self.rejected_commands += 1
+            why = ("this rclpy's MessageInfo has no publisher_gid (Jazzy), so the source cannot "
+                   "be checked" if self.guard.source_unsupported else "another node sent it")
+            self.get_logger().warning(
+                f"refused command {value!r} on {topic}: command_source is "
+                f"'{self.guard.source}' and {why}", throttle_duration_sec=WARN_THROTTLE_S)
+            return
         try:
             value = spec.check(value)
+            reason = self.guard.over_limit(key, value)
         except ParameterError:
+            reason = f"allowed {spec.range_text()}"
+        if reason:
             self.rejected_commands += 1
-            topic = streams.TOPIC_CMD_SPEED if key == "speed_rpm" else streams.TOPIC_CMD_LOAD
             self.get_logger().warning(
-                f"rejected command {value!r} on {topic}: allowed {spec.range_text()}; "
+                f"rejected command {value!r} on {topic}: {reason}; "
                 f"keeping {self._last_command(key):g}",
                 throttle_duration_sec=WARN_THROTTLE_S)
             return
         with self._lock:
+            if self.guard.heard(time.monotonic()):
+                self.get_logger().info(f"command on {topic}: commands resumed, safe state left")
             if not self.external_command and self.profile != "none":
                 self.get_logger().info(f"command on {key}: profile '{self.profile}' handed over")
             self.external_command = True
             self.sim.set_commands(**{key: value})
 
+    def _command_publishers(self, key: str) -> list[tuple[str, bytes]]:
+        """(node name, gid) of the publishers on a command topic (graph query)."""
+        infos = self.get_publishers_info_by_topic(self._cmd_subs[key].topic_name)
+        return [(fully_qualified(i.node_namespace, i.node_name), bytes(i.endpoint_gid))
+                for i in infos]
+
+    def _watchdog(self) -> None:
+        """command_timeout: ramp to the safe state once the command source falls silent."""
+        if self.guard.poll(time.monotonic()):
+            self.sim.set_commands(speed_rpm=self.guard.safe_speed_rpm, load=SAFE_LOAD)
+            self.get_logger().warning(
+                f"no command for {self.guard.timeout:g} s (command_timeout): ramping to the "
+                f"safe state, {self.guard.safe_speed_rpm:g} rpm and load 0, until commands "
+                "resume")
+
     def _last_command(self, key: str) -> float:
         return self.sim.speed_command if key == "speed_rpm" else self.sim.load_command
 
-    def _on_speed(self, msg: Float64) -> None:
-        self._command("speed_rpm", msg.data)
-
-    def _on_load(self, msg: Float64) -> None:
-        self._command("load", msg.data)
+    def _on_command(self, key: str, msg: Float64, info: dict) -> None:
+        self._command(key, msg.data, info)
 
     # --- parameters --------------------------------------------------------------------
     def _validate_parameters(self, changes: list[Parameter]) -> SetParametersResult:
@@ -346,6 +392,7 @@ class SimulatorNode(Node):
                                          "(restart the node with the new value)")
                 updates[p.name] = p.value
             candidate = self.params.updated({**self._pending, **updates})
+            self.guard.check_parameters({k: candidate[k] for k in updates})
             assemble(candidate)  # refuses non-physical combinations, naming the keys
         except ParameterError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
@@ -364,7 +411,7 @@ class SimulatorNode(Node):
         commands = {k: v for k, v in self._pending.items() if k in ("speed_rpm", "load")}
         groups = {SPECS[k].group for k in self._pending}
         self._pending = {}
-        if groups - {"run", "node", "sensor"}:
+        if groups - {"run", "node", "sensor", "safety"}:
             self.sim.reconfigure(params)
         else:
             self.sim.params = params  # ramp rates, profile, sensors: no re-assembly needed
@@ -411,6 +458,21 @@ class SimulatorNode(Node):
         self.pub_speed.publish(Float64(data=self.sim.speed_rpm))
         self.pub_load.publish(Float64(data=self.sim.load))
 
+    def _safety_diagnostics(self) -> dict[str, str]:
+        g, lim = self.guard, self.guard.limits
+        age = g.age(time.monotonic())
+        return {
+            "speed_limit_rpm": f"{lim['speed_limit_rpm']:g}",
+            "load_limit": f"{lim['load_limit']:g}",
+            "max_speed_rate_limit": f"{lim['max_speed_rate_limit']:g}",
+            "command_timeout": f"{g.timeout:g}",
+            "command_state": "timeout" if g.timed_out else "ok",
+            "command_timeouts": str(g.timeouts),
+            "last_command_age_s": "none" if age is None else f"{age:.3f}",
+            "command_source": g.source or "any",
+            "refused_sources": str(g.refused_sources),
+        }
+
     def _publish_diagnostics(self, stalled: bool = False) -> None:
         with self._lock:
             comp = np.array(self._compute_s) if self._compute_s else np.zeros(1)
@@ -444,6 +506,7 @@ class SimulatorNode(Node):
                 "boundary": self.sim.model.boundary,
                 "dofs": ",".join(self.sim.model.dofs),
                 "parameter_state": self.parameter_state,
+                **self._safety_diagnostics(),
                 "monitor_rate_hz": f"{self.monitor.rate:g}" if self.monitor else "0",
                 **self.udp.diagnostics(),
             }
@@ -459,6 +522,13 @@ class SimulatorNode(Node):
                     f"{p.clock_back_ns / NS:.3f} s in all")
             elif p.gaps:
                 level, message = DiagnosticStatus.WARN, f"{p.gaps} gap(s) in the sample stream"
+            elif self.guard.timed_out:
+                level, message = DiagnosticStatus.WARN, (
+                    f"command timeout: no command for {self.guard.timeout:g} s, safe state "
+                    f"({self.guard.safe_speed_rpm:g} rpm, load 0)")
+            elif self.guard.source_unsupported:
+                level, message = DiagnosticStatus.WARN, (
+                    "command_source set but rclpy gives no publisher_gid: all commands refused")
             elif self.parameter_state != "ok":
                 level, message = DiagnosticStatus.WARN, "a parameter was refused at start-up"
         status = DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: simulator",

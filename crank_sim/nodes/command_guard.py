@@ -1,0 +1,155 @@
+"""Command safety for HIL rigs: start-up limits, a command watchdog, an optional source filter.
+
+Pure logic (no rclpy) used by the simulator node; the parameters are the
+``safety`` group of :data:`crank_sim.parameters.PARAMETERS`, all start-up only
+so that no client on the domain can raise them:
+
+- ``speed_limit_rpm``, ``load_limit``: commands (topics), the ``speed_rpm`` /
+  ``load`` parameters and profiles never ask for more. A command above is
+  refused (naming the limit), a profile point is clamped, a start-up value
+  above is lowered to the limit and reported.
+- ``max_speed_rate_limit``: the highest ``max_speed_rate`` accepted.
+- ``command_timeout`` (> 0): once commands have come, if none arrives for that
+  long the node ramps (at the usual rate limits) to the *safe state*,
+  ``safe_speed_rpm`` and load 0, reports WARN in ``/diagnostics``; the next
+  valid command ends it (and is applied).
+- ``command_source``: the fully qualified name of the only node whose commands
+  are taken. The publisher of each message is identified by the
+  ``publisher_gid`` in rclpy's ``MessageInfo`` (Kilted; Jazzy's rclpy has no
+  such key, so there every command is refused while the filter is set: fail
+  safe, logged). This is a guard against mistakes, not authentication (a node
+  can take any name): that is what SROS2 enclaves are for.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from crank_sim.parameters import ParameterError
+
+#: (parameter or command key, limit key) pairs.
+LIMITED = {"speed_rpm": "speed_limit_rpm", "load": "load_limit",
+           "max_speed_rate": "max_speed_rate_limit"}
+SAFE_LOAD = 0.0
+
+
+@dataclass
+class CommandGuard:
+    """Limits, watchdog and source filter for one simulator node.
+
+    Args:
+        limits: the values of the ``safety`` parameters (``speed_limit_rpm``,
+            ``load_limit``, ``max_speed_rate_limit``, ``command_timeout`` (s),
+            ``safe_speed_rpm``, ``command_source``).
+    """
+
+    limits: Mapping[str, Any]
+    last_command: float | None = None  # monotonic s of the last valid command
+    timed_out: bool = False
+    timeouts: int = 0
+    refused_sources: int = 0
+    source_unsupported: bool = False
+    _allowed: set[bytes] = field(default_factory=set)
+    _others: set[bytes] = field(default_factory=set)
+
+    @property
+    def timeout(self) -> float:
+        return float(self.limits["command_timeout"])
+
+    @property
+    def source(self) -> str:
+        return str(self.limits["command_source"])
+
+    @property
+    def safe_speed_rpm(self) -> float:
+        return min(float(self.limits["safe_speed_rpm"]), float(self.limits["speed_limit_rpm"]))
+
+    # --- limits ------------------------------------------------------------------
+    def over_limit(self, key: str, value: float) -> str | None:
+        """Why ``value`` for ``key`` is refused (text naming the limit), or None."""
+        limit_key = LIMITED.get(key)
+        if limit_key is None:
+            return None
+        limit = float(self.limits[limit_key])
+        if value > limit:
+            return f"{key} = {value:g} is above {limit_key} = {limit:g} (a start-up limit)"
+        return None
+
+    def check_parameters(self, updates: Mapping[str, Any]) -> None:
+        """Raise ParameterError naming the limit if a run-time change exceeds one."""
+        for key, value in updates.items():
+            reason = self.over_limit(key, float(value)) if key in LIMITED else None
+            if reason:
+                raise ParameterError(f"parameter '{key}' refused: {reason}")
+
+    def clamp_start(self, values: Mapping[str, Any]) -> tuple[dict[str, float], list[str]]:
+        """Start-up values above a limit: (lowered values, one message per change)."""
+        changes, notes = {}, []
+        for key in LIMITED:
+            if key in values:
+                reason = self.over_limit(key, float(values[key]))
+                if reason:
+                    limit = float(self.limits[LIMITED[key]])
+                    changes[key] = limit
+                    notes.append(f"parameter '{key}': {reason}; using {limit:g}")
+        return changes, notes
+
+    def clamp(self, speed_rpm: float, load: float) -> tuple[float, float]:
+        """A profile's operating point within the limits."""
+        return (min(speed_rpm, float(self.limits["speed_limit_rpm"])),
+                min(load, float(self.limits["load_limit"])))
+
+    # --- watchdog ----------------------------------------------------------------
+    def heard(self, now: float) -> bool:
+        """Record a valid command at monotonic ``now``; True if it ends a timeout."""
+        self.last_command = now
+        if self.timed_out:
+            self.timed_out = False
+            return True
+        return False
+
+    def poll(self, now: float) -> bool:
+        """True once when the command source has been silent beyond ``command_timeout``."""
+        if (self.timeout <= 0 or self.last_command is None or self.timed_out
+                or now - self.last_command <= self.timeout):
+            return False
+        self.timed_out = True
+        self.timeouts += 1
+        return True
+
+    def age(self, now: float) -> float | None:
+        """Seconds since the last valid command (None before the first)."""
+        return None if self.last_command is None else now - self.last_command
+
+    # --- source filter -----------------------------------------------------------
+    def source_ok(self, info: Mapping[str, Any] | None,
+                  publishers: Callable[[], Iterable[tuple[str, bytes]]]) -> bool:
+        """Whether a message with ``info`` (rclpy MessageInfo) comes from ``command_source``.
+
+        ``publishers()`` lists (fully qualified node name, gid bytes) of the
+        topic's publishers (graph query, called only for a gid not seen before).
+        Without a ``publisher_gid`` in ``info`` the source cannot be checked:
+        refused (``source_unsupported`` is set).
+        """
+        if not self.source:
+            return True
+        gid_info = (info or {}).get("publisher_gid")
+        if not gid_info:
+            self.source_unsupported = True
+            self.refused_sources += 1
+            return False
+        gid = bytes(gid_info.get("data", b""))
+        if gid not in self._allowed and gid not in self._others:
+            for name, other in publishers():
+                (self._allowed if name == self.source else self._others).add(bytes(other))
+        if gid in self._allowed:
+            return True
+        self.refused_sources += 1
+        return False
+
+
+def fully_qualified(namespace: str, name: str) -> str:
+    """``/ns/name`` from a node's namespace and name."""
+    return f"{namespace.rstrip('/')}/{name}"
