@@ -99,7 +99,9 @@ def test_block_layout_labels_and_time_reference(rig):
     rig.probe.destroy_subscription(sub)
 
 
-@pytest.mark.parametrize("rig", [{"time_scale": 10.0}], indirect=True)
+# monitor off and a moderate time_scale: the in-process probe must keep up on a loaded machine
+# (at time_scale 10, 1000 blocks/s per stream, plus the JointState monitor, it drops blocks)
+@pytest.mark.parametrize("rig", [{"time_scale": 4.0, "monitor_rate": 0.0}], indirect=True)
 def test_sample_time_is_continuous_over_200_blocks(rig):
     assert rig.spin_until(lambda: len(rig.blocks["angular"]) >= 200, timeout=60)
     for key in ("angular", "transverse"):
