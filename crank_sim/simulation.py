@@ -344,6 +344,22 @@ class SimulationResult:
         return duration / self.wall_time if self.wall_time > 0 else float("inf")
 
 
+def estimate_batch_memory(params: Parameters, duration: float, output: str = "npz") -> int:
+    """Peak memory (bytes) of :func:`simulate` for ``duration`` s plus writing ``output``.
+
+    The result holds ``t``, ``rpm``, ``load`` and ``q``, ``qd``, ``Q`` (N x ndof) in
+    float64; while the blocks are joined, the blocks and the joined arrays coexist (the
+    measured peak is 2.4-2.5 x the result for 2-4 s runs at 20 kHz).
+    Writing adds the CSV table (N x (3 + 2 ndof)) or, for bags, one copy of ``q``.
+    ``output``: ``npz``, ``csv``, ``bag`` or ``mcap``.
+    """
+    ndof = assemble(params).ndof
+    n = int(round(duration * params["fs"]))
+    result = 8 * n * (3 + 3 * ndof)
+    write = {"csv": 8 * n * (3 + 2 * ndof), "bag": 8 * n * ndof, "mcap": 8 * n * ndof}
+    return 5 * result // 2 + write.get(output, 0) + (20 << 20)  # + model, excitation tables
+
+
 def simulate(
     params: Parameters, duration: float, *, sweep: tuple[float, float] | None = None,
     block_samples: int = 4096, progress=None, cylinder_scale: tuple[float, float] = (1.0, 1.0),

@@ -4,7 +4,8 @@ Each module in :data:`COMMAND_MODULES` defines ``register(subparsers)``, which
 adds its sub-commands with ``set_defaults(func=handler)``. A handler returns
 the exit code. Errors a user can fix (bad parameter, bad file) are raised as
 :class:`CliError` or :class:`~crank_sim.parameters.ParameterError` and leave as
-one line on stderr with exit code 2.
+one line on stderr with exit code 2 (1 for a failure that is no usage error,
+such as a full disk).
 """
 
 from __future__ import annotations
@@ -26,7 +27,15 @@ COMMAND_MODULES = (
 
 
 class CliError(Exception):
-    """A user error: reported as ``crank_sim: error: <message>``, exit code 2."""
+    """A user error: reported as ``crank_sim: error: <message>``, exit code 2.
+
+    ``code=1`` marks a failure that is not a usage error (e.g. the disk filled up while
+    writing): the same one line, exit code 1.
+    """
+
+    def __init__(self, message: str, code: int = 2) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 class _Parser(argparse.ArgumentParser):
@@ -64,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except (CliError, ParameterError) as exc:
         print(f"crank_sim: error: {exc}", file=sys.stderr)
-        return 2
+        return getattr(exc, "code", 2)
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:  # e.g. piped into head

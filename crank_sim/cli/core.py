@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -90,6 +91,11 @@ def _progress_bar(enabled: bool):
     return show
 
 
+def _open_output(path: Path, mode: str):
+    """Open a temporary output file (a hook for tests that fill the disk)."""
+    return open(path, mode)  # noqa: SIM115 - closed by the caller's with
+
+
 def write_npz(path: Path, result, extra_streams: dict | None = None) -> None:
     """The run's arrays; each sensor stream as ``<name>`` (rows) and ``<name>_columns``.
 
@@ -100,9 +106,10 @@ def write_npz(path: Path, result, extra_streams: dict | None = None) -> None:
     for topic, (cols, rows) in (extra_streams or {}).items():
         name = topic.rsplit("/", 1)[-1]
         streams_npz[name], streams_npz[f"{name}_columns"] = rows, np.array(cols)
-    np.savez(path, t=result.t, q=result.q, qd=result.qd, Q=result.Q, rpm=result.rpm,
-             load=result.load, dofs=np.array(result.dofs), M=result.M, C=result.C, K=result.K,
-             fs=result.fs, epoch_ns=result.epoch_ns, **streams_npz)
+    with _open_output(path, "wb") as fh:
+        np.savez(fh, t=result.t, q=result.q, qd=result.qd, Q=result.Q, rpm=result.rpm,
+                 load=result.load, dofs=np.array(result.dofs), M=result.M, C=result.C,
+                 K=result.K, fs=result.fs, epoch_ns=result.epoch_ns, **streams_npz)
 
 
 def write_csv(path: Path, result) -> None:
@@ -112,55 +119,169 @@ def write_csv(path: Path, result) -> None:
     names += [f"{d} [{dof_unit(d)}]" for d in result.dofs]
     names += [f"d{d}/dt [{dof_unit(d)}/s]" for d in result.dofs]
     data = np.column_stack([result.t, result.rpm, result.load, result.q, result.qd])
-    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+    with _open_output(path, "w") as fh:
+        np.savetxt(fh, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+
+
+#: ``--out`` suffix -> kind; a name without suffix (or ending in "/") is a bag directory.
+OUT_SUFFIXES = {".npz": "npz", ".csv": "csv", ".mf4": "mf4", ".tdms": "tdms", ".mcap": "mcap"}
+#: Kinds written as one file under a temporary name, then renamed (``--force`` to replace).
+FILE_KINDS = ("npz", "csv", "mf4", "tdms")
+#: Environment variable: memory budget (MB) of a batch run, instead of half the available RAM.
+MEMORY_ENV = "CRANK_SIM_MAX_MEMORY_MB"
+#: Share of the available RAM a batch run may plan to use (the documented default cap).
+MEMORY_SHARE = 0.5
+
+
+def output_kind(text: str) -> str:
+    """``npz``, ``csv``, ``mcap`` or ``bag`` for an ``--out`` value; CliError otherwise."""
+    from crank_sim.cli import CliError
+
+    out = Path(text)
+    if text.endswith(("/", os.sep)) or out.suffix == "":
+        return "bag"
+    kind = OUT_SUFFIXES.get(out.suffix.lower())
+    if kind is None:
+        raise CliError(
+            f"--out '{text}': unknown suffix '{out.suffix}'; allowed: .npz, .csv, .mf4, .tdms, "
+            ".mcap, or a name without suffix (or ending in '/') for a bag directory")
+    return kind
+
+
+def memory_limit_bytes() -> tuple[int, str]:
+    """(budget in bytes, how it was set): $CRANK_SIM_MAX_MEMORY_MB or half the available RAM."""
+    from crank_sim.cli import CliError
+
+    env = os.environ.get(MEMORY_ENV)
+    if env:
+        try:
+            mb = float(env)
+        except ValueError:
+            raise CliError(f"{MEMORY_ENV}={env!r}: expected a number of MB") from None
+        if not mb > 0:
+            raise CliError(f"{MEMORY_ENV}={env!r}: must be > 0 MB")
+        return int(mb * 1e6), f"{MEMORY_ENV}={mb:g} MB"
+    avail = None
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    if avail is None:
+        try:
+            avail = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+        except (ValueError, OSError, AttributeError):
+            avail = 8 << 30
+    limit = int(MEMORY_SHARE * avail)
+    return limit, (f"half the available RAM, {limit / 1e9:.1f} GB; set {MEMORY_ENV} to change "
+                   "it")
+
+
+def _check_flag(flag: str, key: str, value: float) -> None:
+    """Range-check an explicit option against its parameter; CliError blames the option."""
+    from crank_sim.cli import CliError
+    from crank_sim.parameters import SPECS, ParameterError
+
+    try:
+        SPECS[key].check(value)
+    except ParameterError:
+        raise CliError(f"{flag} {value:g}: out of range; allowed {SPECS[key].range_text()} "
+                       f"(parameter '{key}')") from None
+
+
+def _commit_output(tmp: Path, out: Path, force: bool) -> None:
+    """Move the finished temporary file to ``out`` (never over a file unless ``force``)."""
+    if force:
+        os.replace(tmp, out)
+        return
+    try:
+        os.link(tmp, out)  # fails if out appeared meanwhile: never overwrite
+    except FileExistsError:
+        raise
+    except OSError:  # no hard links on this file system
+        if out.exists():
+            raise FileExistsError(out) from None
+        os.replace(tmp, out)
+        return
+    tmp.unlink()
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from crank_sim.cli import CliError
-    from crank_sim.simulation import simulate
+    from crank_sim.simulation import estimate_batch_memory, simulate
 
     extra = {}
-    if args.rpm is not None:
-        extra["speed_rpm"] = args.rpm
-    if args.load is not None:
-        extra["load"] = args.load
-    if args.fs is not None:
-        extra["fs"] = args.fs
+    for flag, key, value in (("--rpm", "speed_rpm", args.rpm), ("--load", "load", args.load),
+                             ("--fs", "fs", args.fs)):
+        if value is not None:
+            _check_flag(flag, key, value)
+            extra[key] = value
     sweep = None
     if args.sweep:
         sweep = parse_range(args.sweep, "--sweep")
         for value in sweep:
-            Parameters().updated({"speed_rpm": value})  # range check, names the key
-    params = parameters_from_args(args, extra)
-    if not (args.duration > 0 and np.isfinite(args.duration) and args.duration <= 3600):
-        raise CliError(f"--duration {args.duration}: allowed (0, 3600] s")
+            _check_flag("--sweep", "speed_rpm", value)
+    kind = output_kind(args.out)
     out = Path(args.out)
-    suffix = out.suffix.lower()
     if not out.parent.exists():
         raise CliError(f"--out '{out}': directory '{out.parent}' does not exist")
+    if kind in FILE_KINDS and out.exists() and not args.force:
+        raise CliError(f"--out '{out}': exists; pass --force to overwrite it")
+    if kind in FILE_KINDS and out.is_dir():
+        raise CliError(f"--out '{out}': is a directory")
+    params = parameters_from_args(args, extra)
+    if not (args.duration > 0 and np.isfinite(args.duration) and args.duration <= 3600):
+        raise CliError(f"--duration {args.duration:g}: allowed (0, 3600] s")
+    if int(round(args.duration * params["fs"])) < 1:
+        raise CliError(f"--duration {args.duration:g}: shorter than one sample "
+                       f"(1/fs = {1 / params['fs']:g} s); allowed [{1 / params['fs']:g}, 3600] s")
+    need = estimate_batch_memory(params, args.duration, output=kind)
+    limit, how = memory_limit_bytes()
+    if need > limit:
+        raise CliError(
+            f"--fs {params['fs']:g} --duration {args.duration:g}: the run needs about "
+            f"{need / 1e9:.1f} GB of memory ({int(round(args.duration * params['fs']))} samples "
+            f"held in memory), more than the limit of {limit / 1e6:.0f} MB ({how}); "
+            "shorten --duration or lower --fs")
     result = simulate(params, args.duration, sweep=sweep,
                       progress=_progress_bar(sys.stderr.isatty() and not args.json))
-    try:
-        if suffix == ".npz":
-            write_npz(out, result, sensor_streams(params, result))
-        elif suffix in (".mf4", ".tdms"):
-            from crank_sim.io.files import FileFormatError, export_result
+    if kind in FILE_KINDS:
+        tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp{out.suffix}")
+        try:
+            if kind == "npz":
+                write_npz(tmp, result, sensor_streams(params, result))
+            elif kind == "csv":
+                write_csv(tmp, result)
+            else:
+                from crank_sim.io.files import FileFormatError, export_result
 
-            try:
-                export_result(result, out, sensor_streams(params, result))
-            except FileFormatError as exc:
-                raise CliError(f"--out '{out}': {exc}") from None
-        elif suffix == ".csv":
-            write_csv(out, result)
-        else:
-            from crank_sim.bag import BagError, write_result_bag
+                try:
+                    export_result(result, tmp, sensor_streams(params, result))
+                except FileFormatError as exc:
+                    raise CliError(f"--out '{out}': {str(exc).replace(str(tmp), str(out))}"
+                                   ) from None
+            _commit_output(tmp, out, args.force)
+        except FileExistsError:
+            raise CliError(f"--out '{out}': appeared while simulating; pass --force to "
+                           "overwrite it") from None
+        except OSError as exc:
+            raise CliError(f"--out '{out}': cannot write ({exc.strerror or exc}); "
+                           "nothing was written") from None
+        finally:
+            tmp.unlink(missing_ok=True)
+    else:
+        from crank_sim.bag import BagError, BagWriteError, write_result_bag
 
-            try:
-                write_result_bag(result, out, extra_streams=sensor_streams(params, result))
-            except BagError as exc:  # existing non-empty bag, disk full, ...
-                raise CliError(f"--out '{out}': {exc}") from None
-    except OSError as exc:
-        raise CliError(f"--out '{out}': cannot write ({exc.strerror or exc})") from None
+        try:
+            write_result_bag(result, out, extra_streams=sensor_streams(params, result))
+        except BagWriteError as exc:  # disk full ...: a finished, shorter bag
+            raise CliError(f"--out '{out}': {exc}", code=1) from None
+        except BagError as exc:  # existing non-empty bag, cannot create ...
+            raise CliError(f"--out '{out}': {exc}") from None
+        except OSError as exc:
+            raise CliError(f"--out '{out}': cannot write ({exc.strerror or exc})") from None
     summary = {
         "out": str(out), "duration_s": len(result.t) / result.fs, "samples": len(result.t),
         "fs_hz": result.fs, "dofs": list(result.dofs), "wall_time_s": result.wall_time,
@@ -210,6 +331,12 @@ def cmd_params(args: argparse.Namespace) -> int:
     else:
         from crank_sim.parameters import PARAMETERS as table
 
+    groups = sorted({s.group for s in table})
+    if args.group is not None and args.group not in groups:
+        from crank_sim.cli import CliError
+
+        raise CliError(f"--group '{args.group}': no such group of the {args.node} parameters; "
+                       f"allowed: {', '.join(groups)}")
     specs = [s for s in table if args.group in (None, s.group)]
     print(parameter_table(specs, markdown=args.markdown))
     return 0
@@ -242,6 +369,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fs", type=float, metavar="HZ", help="sample rate, Hz")
     add_model_options(p)
     p.add_argument("--out", required=True, metavar="FILE",
-                   help="output: .npz, .csv, .mf4, .tdms, a bag directory, or .mcap")
+                   help="output: F.npz, F.csv, F.mf4, F.tdms, F.mcap, or a bag directory (a "
+                        "name without suffix, or ending in '/'); other suffixes are refused")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite an existing .npz/.csv/.mf4/.tdms (bags are never overwritten)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=cmd_simulate)

@@ -72,6 +72,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.udp is not None:
         extra["udp_target"] = args.udp
     params = parameters_from_args(args, extra)  # validated here: exit 2
+    from crank_sim.model import assemble
+
+    assemble(params)  # e.g. a non-positive-definite K_s in --config: exit 2, not defaults
     if params["udp_target"]:
         check_udp(params)
     with StopRequest() as stop:  # from here on an interrupt never raises
