@@ -22,6 +22,14 @@ from crank_sim.bag.writer import BagError
 SCALAR_TYPES = (streams.TYPE_FLOAT64, streams.TYPE_INT64)
 
 
+def _decode(codec: Codec, m: Any) -> Any:
+    try:
+        return codec.decode(m.type, m.data)
+    except Exception as exc:  # noqa: BLE001 - undecodable CDR in a damaged bag
+        raise BagError(f"{m.topic}: message at log time {m.log_time} ns cannot be decoded "
+                       f"({type(exc).__name__}: {str(exc)[:120]})") from exc
+
+
 def find_epoch_ns(path: str | os.PathLike[str], topic: str, codec: Codec) -> int | None:
     """``time_reference`` of the stream's namespace (or any one in the bag), else None."""
     types = topic_types(path)
@@ -38,7 +46,7 @@ def find_epoch_ns(path: str | os.PathLike[str], topic: str, codec: Codec) -> int
     for m in iter_messages(path, refs[:1]):
         if epoch is not None and first is not None and m.log_time > first.log_time:
             break
-        epoch = int(codec.decode(m.type, m.data).data)
+        epoch = int(_decode(codec, m).data)
     return epoch
 
 
@@ -58,8 +66,9 @@ def read_topic(
         for m in iter_messages(path, [topic]):
             try:
                 cols, block = msg_to_block(codec.decode(m.type, m.data))
-            except streams.LayoutError as exc:
-                raise BagError(f"{topic}: block at log time {m.log_time} ns: {exc}") from exc
+            except Exception as exc:  # noqa: BLE001 - layout error or undecodable CDR
+                raise BagError(f"{topic}: block at log time {m.log_time} ns cannot be read "
+                               f"({type(exc).__name__}: {str(exc)[:120]})") from exc
             if columns is None:
                 columns = cols
             elif cols != columns:
@@ -80,7 +89,7 @@ def read_topic(
         for m in iter_messages(path, [topic]):
             logs.append(m.log_time)
             pubs.append(m.publish_time)
-            vals.append(codec.decode(m.type, m.data).data)
+            vals.append(_decode(codec, m).data)
         out["log_time_ns"] = np.array(logs, dtype=np.int64)
         out["publish_time_ns"] = np.array(pubs, dtype=np.int64)
         out["data"] = np.array(vals, dtype=np.float64 if ty == streams.TYPE_FLOAT64 else np.int64)
@@ -91,26 +100,38 @@ def read_topic(
 
 def export_topic(
     path: str | os.PathLike[str], topic: str, out: str | os.PathLike[str],
-    codec: Codec | None = None,
+    codec: Codec | None = None, force: bool = False,
 ) -> dict[str, Any]:
-    """Write ``topic`` to ``out`` (``.csv`` or ``.npz``); returns ``{rows, columns, out}``."""
+    """Write ``topic`` to ``out`` (``.csv`` or ``.npz``); returns ``{rows, columns, out}``.
+
+    The file is written under a temporary name and renamed when complete, so a failed
+    write (disk full) leaves nothing; an existing ``out`` is refused unless ``force``.
+    """
     out = Path(out)
     if out.suffix not in (".csv", ".npz"):
         raise BagError(f"--out must end in .csv or .npz, got {out.name}")
+    if out.exists() and not force:
+        raise BagError(f"--out '{out}': exists; pass --force to overwrite it")
     cols = read_topic(path, topic, codec)
     series = {k: v for k, v in cols.items() if np.ndim(v) == 1}
     names = list(series)
     rows = len(next(iter(series.values()))) if series else 0
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     try:
-        if out.suffix == ".npz":
-            np.savez(out, **cols)
-        else:
-            table = np.empty(rows, dtype=[(n, series[n].dtype) for n in names])
-            for n in names:
-                table[n] = series[n]
-            fmt = ["%d" if np.issubdtype(series[n].dtype, np.integer) else "%.17g"
-                   for n in names]
-            np.savetxt(out, table, fmt=fmt, delimiter=",", header=",".join(names), comments="")
+        with open(tmp, "wb") as fh:
+            if out.suffix == ".npz":
+                np.savez(fh, **cols)
+            else:
+                table = np.empty(rows, dtype=[(n, series[n].dtype) for n in names])
+                for n in names:
+                    table[n] = series[n]
+                fmt = ["%d" if np.issubdtype(series[n].dtype, np.integer) else "%.17g"
+                       for n in names]
+                np.savetxt(fh, table, fmt=fmt, delimiter=",", header=",".join(names),
+                           comments="")
+        os.replace(tmp, out)
     except OSError as exc:
-        raise BagError(f"cannot write {out}: {exc.strerror or exc}") from exc
+        raise BagError(f"cannot write {out}: {exc.strerror or exc}; nothing was written") from exc
+    finally:
+        tmp.unlink(missing_ok=True)
     return {"rows": rows, "columns": names, "out": str(out)}

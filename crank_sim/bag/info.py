@@ -106,14 +106,16 @@ def bag_info(path: str | os.PathLike[str], codec: Codec | None = None) -> dict[s
     codec = codec or get_codec()
     scans: dict[str, StreamScan] = defaultdict(StreamScan)
     for m in iter_messages(path):
-        e = topics[m.topic]
+        e = topics.get(m.topic)
+        if e is None:  # a channel the summaries do not list (damaged file)
+            continue
         e["first_ns"] = m.log_time if e["first_ns"] is None else min(e["first_ns"], m.log_time)
         e["last_ns"] = m.log_time if e["last_ns"] is None else max(e["last_ns"], m.log_time)
         if m.type == streams.TYPE_FLOAT64_MULTI_ARRAY:
             scan = scans[m.topic]
             try:
                 cols, block = msg_to_block(codec.decode(m.type, m.data))
-            except (streams.LayoutError, ValueError):
+            except Exception:  # noqa: BLE001 - layout error or undecodable CDR
                 scan.bad_blocks += 1
                 continue
             scan.add(cols, block[:, 0])

@@ -174,20 +174,60 @@ def serialize_metadata(info: dict[str, Any]) -> str:
 
 
 def write_metadata(bag_dir: Path, info: dict[str, Any]) -> None:
-    """Write ``<bag_dir>/metadata.yaml`` atomically (temp file + rename)."""
+    """Write ``<bag_dir>/metadata.yaml`` atomically (temp file + rename).
+
+    On any failure (disk full ...) the temp file is removed and the old metadata.yaml
+    stays as it was; the error is raised.
+    """
     text = _dump({"rosbag2_bagfile_information": info})
-    tmp = bag_dir / (METADATA_FILE + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-    os.replace(tmp, bag_dir / METADATA_FILE)
+    tmp = Path(bag_dir) / (METADATA_FILE + ".tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, Path(bag_dir) / METADATA_FILE)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+#: metadata.yaml files larger than this (bytes) are not read (a real one is a few kB/file).
+MAX_METADATA_BYTES = 64 << 20
+
+
+def metadata_problem(bag_dir: Path) -> str | None:
+    """Why ``<bag_dir>/metadata.yaml`` is unusable, or None (fine or absent)."""
+    path = Path(bag_dir) / METADATA_FILE
+    if not path.exists():
+        return None
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_METADATA_BYTES + 1)
+        if len(data) > MAX_METADATA_BYTES:
+            return f"larger than {MAX_METADATA_BYTES >> 20} MiB"
+        doc = yaml.safe_load(data.decode("utf-8"))
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror or exc})"
+    except UnicodeDecodeError:
+        return "not UTF-8 text"
+    except (yaml.YAMLError, RecursionError, ValueError):
+        return "not valid YAML"
+    if not isinstance(doc, dict) or not isinstance(doc.get("rosbag2_bagfile_information"),
+                                                    dict):
+        return "no 'rosbag2_bagfile_information' mapping"
+    return None
 
 
 def read_metadata(bag_dir: Path) -> dict[str, Any] | None:
     """The inner metadata mapping of a bag directory, or ``None`` if absent/unreadable."""
+    if metadata_problem(bag_dir) is not None:
+        return None
     try:
         with open(Path(bag_dir) / METADATA_FILE, encoding="utf-8") as fh:
             data = yaml.safe_load(fh)
-    except (OSError, yaml.YAMLError):
+    except (OSError, ValueError, yaml.YAMLError, RecursionError):
         return None
     if not isinstance(data, dict):
         return None

@@ -8,14 +8,39 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.summary import Summary
 
-from crank_sim.bag.metadata import read_metadata
+from crank_sim.bag.metadata import METADATA_FILE, read_metadata
 from crank_sim.bag.writer import BagError
 
 _INDEX = re.compile(r"_(\d+)\.mcap$")
+#: The 8 bytes every MCAP file starts with.
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def has_mcap_magic(path: Path) -> bool:
+    """Whether ``path`` starts with the MCAP magic (a finished or torn MCAP file)."""
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+    except OSError:
+        return False
+
+
+def check_mcap_file(path: Path) -> None:
+    """BagError unless ``path`` is a file that starts like an MCAP file."""
+    if not path.is_file():
+        raise BagError(f"no bag at {path}")
+    if not has_mcap_magic(path):
+        raise BagError(f"{path} is not an MCAP file (no MCAP magic at its start); "
+                       "bag tools read MCAP files and bag directories only")
+
+
+def _damaged(path: Path, exc: BaseException) -> BagError:
+    detail = " ".join(f"{type(exc).__name__}: {exc}".split())[:200]
+    return BagError(f"{path} is damaged ({detail}); 'crank_sim bag recover' drops the damaged "
+                    "chunks")
 
 
 @dataclass(frozen=True)
@@ -43,27 +68,33 @@ def bag_files(path: str | os.PathLike[str]) -> list[Path]:
     """
     p = Path(path)
     if p.is_file():
+        check_mcap_file(p)
         return [p]
     if not p.is_dir():
         raise BagError(f"no bag at {p}")
     files: dict[str, Path] = {}
     info = read_metadata(p)
-    for rel in (info or {}).get("relative_file_paths") or []:
-        if (p / rel).is_file():
+    rels = (info or {}).get("relative_file_paths")
+    for rel in rels if isinstance(rels, list) else []:
+        if isinstance(rel, str) and (p / rel).is_file() and (p / rel).parent == p:
             files[str(rel)] = p / rel
     for f in p.glob("*.mcap"):
-        files.setdefault(f.name, f)
+        if f.is_file():
+            files.setdefault(f.name, f)
     if not files:
-        raise BagError(f"{p} holds no .mcap storage file")
+        what = (f"its {METADATA_FILE} lists no storage file on disk" if info is not None
+                else f"no {METADATA_FILE} and no .mcap file")
+        raise BagError(f"{p} is not a bag directory ({what})")
     return sorted(files.values(), key=_index)
 
 
 def read_summary(path: Path) -> Summary:
     """The summary section of a complete MCAP file; BagError if the file is incomplete."""
+    check_mcap_file(path)
     try:
         with open(path, "rb") as fh:
             summary = make_reader(fh).get_summary()
-    except (McapError, OSError, ValueError, EOFError) as exc:
+    except Exception as exc:  # noqa: BLE001 - any decode error of damaged bytes
         raise BagError(
             f"{path} is incomplete or damaged ({exc}); if its recorder is no longer running, "
             "run 'crank_sim bag recover' on the bag"
@@ -91,8 +122,15 @@ def iter_messages(
     for f in bag_files(path):
         read_summary(f)  # fail early and clearly on an unfinished file
         with open(f, "rb") as fh:
-            reader = make_reader(fh)
-            for schema, channel, msg in reader.iter_messages(topics=wanted, log_time_order=True):
+            reader = make_reader(fh, validate_crcs=True)
+            it = reader.iter_messages(topics=wanted, log_time_order=True)
+            while True:
+                try:
+                    schema, channel, msg = next(it)
+                except StopIteration:
+                    break
+                except Exception as exc:  # noqa: BLE001 - CRC, decompression, bad ids ...
+                    raise _damaged(f, exc) from exc
                 yield RawMessage(
                     channel.topic,
                     schema.name if schema is not None else "",

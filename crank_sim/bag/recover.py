@@ -1,21 +1,41 @@
-"""``crank_sim bag recover``: make a bag valid again after its writer was killed.
+"""``crank_sim bag recover``: make a bag valid again after its writer was killed or bytes rotted.
 
-Every storage file without a readable summary (writer killed, disk full) is read
-with ``mcap``'s ``NonSeekingReader`` up to the first incomplete record (all
-complete chunks survive) and rewritten as a finished MCAP file with the same
-schemas, channels (QoS, type hash), times and sequence numbers. The damaged
-original is kept next to it as ``<file>.damaged`` unless ``keep_damaged=False``.
-``metadata.yaml`` is then rebuilt from the files' summaries.
+Only MCAP files and bag directories are touched: a path that is neither (an ``.npz``, a
+CSV, a directory without ``metadata.yaml`` or ``.mcap`` file) is refused with
+:class:`BagError` before anything is written, and a file inside a bag directory that is
+not MCAP is skipped and left as it is.
+
+Every storage file is checked: a finished file whose chunks all pass their CRC is kept
+as it is; any other file (writer killed, disk full, flipped bytes) is rewritten as a
+finished MCAP file from what survives, with the same schemas, channels (QoS, type hash),
+times and sequence numbers:
+
+- a file with a readable summary is read chunk by chunk through its chunk index (so a
+  damaged chunk header does not hide the chunks after it); otherwise the file is read
+  record by record up to the first record that cannot be framed (the torn tail);
+- each chunk is decompressed and checked against its CRC; a chunk that fails is dropped
+  (counted in the report), as are messages on a channel no surviving record defines.
+
+The original is kept next to the new file as ``<file>.damaged`` unless
+``keep_damaged=False``; an original from which no message could be recovered is always
+kept. ``metadata.yaml`` is then rebuilt from the files' summaries.
 """
 
 from __future__ import annotations
 
+import io
 import os
+import struct
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.reader import NonSeekingReader
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 
 from crank_sim.bag.metadata import (
     FileMeta,
@@ -25,18 +45,21 @@ from crank_sim.bag.metadata import (
     read_metadata,
     write_metadata,
 )
-from crank_sim.bag.reader import bag_files, is_complete, read_summary
+from crank_sim.bag.reader import bag_files, check_mcap_file, has_mcap_magic, read_summary
 from crank_sim.bag.writer import BagError, BagWriter, StorageOptions
 
 DAMAGED_SUFFIX = ".damaged"
+#: Largest record read while salvaging (a damaged length field must not allocate GBs).
+_RECORD_LIMIT = 256 << 20
 
 
 @dataclass
 class FileReport:
     path: str
-    status: str  # "ok" (already complete) or "recovered"
+    status: str  # "ok" (complete, CRCs fine), "recovered", or "skipped" (not MCAP)
     messages: int
     note: str = ""
+    bad_chunks: int = 0
 
 
 @dataclass
@@ -49,6 +72,117 @@ class RecoverReport:
     def recovered(self) -> int:
         return sum(1 for f in self.files if f.status == "recovered")
 
+    @property
+    def bad_chunks(self) -> int:
+        return sum(f.bad_chunks for f in self.files)
+
+
+@dataclass
+class _Scan:
+    """What survives in one storage file."""
+
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    bad_chunks: int = 0
+    orphans: int = 0  # messages whose channel no surviving record defines
+    note: str = ""
+    complete: bool = False
+
+
+def _describe(exc: BaseException) -> str:
+    return " ".join(f"{type(exc).__name__}: {exc}".split())[:160]
+
+
+def _read_chunk_at(fh: Any, offset: int, length: int) -> Chunk:
+    fh.seek(offset)
+    head = fh.read(9)
+    if len(head) != 9:
+        raise EOFError("chunk beyond the end of the file")
+    opcode, size = struct.unpack("<BQ", head)
+    if opcode != Opcode.CHUNK or size + 9 != length or size > _RECORD_LIMIT:
+        raise ValueError("chunk index does not point at a chunk")
+    return Chunk.read(ReadDataStream(io.BytesIO(fh.read(size))))
+
+
+def _records(fh: Any, scan: _Scan) -> Iterator[Any]:
+    """Top-level records (chunks whole) of a storage file, damage tolerated."""
+    summary = None
+    try:
+        fh.seek(0)
+        summary = make_reader(fh).get_summary()
+    except Exception:  # noqa: BLE001 - unfinished or damaged summary: read sequentially
+        summary = None
+    if summary is not None and summary.chunk_indexes:
+        scan.complete = True
+        scan.schemas.update(summary.schemas)
+        scan.channels.update(summary.channels)
+        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            try:
+                yield _read_chunk_at(fh, ci.chunk_start_offset, ci.chunk_length)
+            except Exception:  # noqa: BLE001 - a damaged chunk record
+                scan.bad_chunks += 1
+        return
+    fh.seek(0)
+    reader = StreamReader(fh, emit_chunks=True, record_size_limit=_RECORD_LIMIT)
+    try:
+        yield from reader.records
+    except Exception as exc:  # noqa: BLE001 - the torn tail: any framing error ends the scan
+        scan.note = f"stopped at damaged tail: {_describe(exc)}"
+
+
+def _messages(src: Path, scan: _Scan) -> Iterator[tuple[Channel, Schema | None, Message]]:
+    """Every message that survives in ``src``, in file order; fills ``scan``."""
+    with open(src, "rb") as fh:
+        for rec in _records(fh, scan):
+            if isinstance(rec, Chunk):
+                try:
+                    inner = breakup_chunk(rec, validate_crc=True)
+                except Exception:  # noqa: BLE001 - CRC mismatch, bad compression, framing
+                    scan.bad_chunks += 1
+                    continue
+            else:
+                inner = [rec]
+            for r in inner:
+                if isinstance(r, Schema):
+                    scan.schemas.setdefault(r.id, r)
+                elif isinstance(r, Channel):
+                    scan.channels.setdefault(r.id, r)
+                elif isinstance(r, Message):
+                    ch = scan.channels.get(r.channel_id)
+                    if ch is None:
+                        scan.orphans += 1
+                        continue
+                    yield ch, scan.schemas.get(ch.schema_id), r
+
+
+def _check_file(src: Path) -> tuple[bool, int]:
+    """(finished and every chunk passes its CRC, message count)."""
+    try:
+        summary = read_summary(src)
+    except BagError:
+        return False, 0
+    scan = _Scan()
+    n = sum(1 for _ in _messages(src, scan))
+    stats = summary.statistics
+    ok = scan.bad_chunks == 0 and scan.orphans == 0 and (stats is None
+                                                         or stats.message_count == n)
+    return ok, n
+
+
+def _add_topic(writer: BagWriter, channel: Channel, schema: Schema | None) -> None:
+    md = channel.metadata
+    definition = ""
+    if schema is not None:
+        definition = schema.data.decode("utf-8", errors="replace")
+    writer.add_topic(
+        channel.topic,
+        schema.name if schema else "",
+        offered_qos_profiles=qos_from_yaml(md.get("offered_qos_profiles", "")),
+        type_hash=md.get("topic_type_hash", ""),
+        definition=definition,
+        serialization_format=channel.message_encoding,
+    )
+
 
 def _rebuild_file(src: Path, known: dict[str, TopicMeta], keep_damaged: bool) -> FileReport:
     tmp = src.with_name(src.stem + ".recovering.mcap")
@@ -56,27 +190,13 @@ def _rebuild_file(src: Path, known: dict[str, TopicMeta], keep_damaged: bool) ->
         tmp.unlink()
     writer = BagWriter(tmp, StorageOptions(flush_period=1e9))
     count = 0
-    note = ""
+    scan = _Scan()
     try:
-        with open(src, "rb") as fh:
-            reader = NonSeekingReader(fh, validate_crcs=True)
-            try:
-                for schema, channel, msg in reader.iter_messages(log_time_order=False):
-                    if not writer.has_topic(channel.topic):
-                        md = channel.metadata
-                        writer.add_topic(
-                            channel.topic,
-                            schema.name if schema else "",
-                            offered_qos_profiles=qos_from_yaml(md.get("offered_qos_profiles", "")),
-                            type_hash=md.get("topic_type_hash", ""),
-                            definition=schema.data.decode("utf-8") if schema else "",
-                            serialization_format=channel.message_encoding,
-                        )
-                    writer.write(channel.topic, msg.data, msg.log_time, msg.publish_time,
-                                 msg.sequence)
-                    count += 1
-            except Exception as exc:  # the truncated tail: any decode error ends the scan
-                note = f"stopped at damaged tail: {type(exc).__name__}: {exc}"
+        for channel, schema, msg in _messages(src, scan):
+            if not writer.has_topic(channel.topic):
+                _add_topic(writer, channel, schema)
+            writer.write(channel.topic, msg.data, msg.log_time, msg.publish_time, msg.sequence)
+            count += 1
         for name, meta in known.items():  # topics announced but without surviving messages
             if not writer.has_topic(name):
                 writer.add_topic(name, meta.type, offered_qos_profiles=meta.offered_qos_profiles,
@@ -86,23 +206,34 @@ def _rebuild_file(src: Path, known: dict[str, TopicMeta], keep_damaged: bool) ->
         writer.close()
         tmp.unlink(missing_ok=True)
         raise
-    if keep_damaged:
+    notes = [scan.note] if scan.note else []
+    if scan.bad_chunks:
+        notes.append(f"dropped {scan.bad_chunks} damaged chunk(s)")
+    if scan.orphans:
+        notes.append(f"dropped {scan.orphans} message(s) of unknown channels")
+    if keep_damaged or count == 0:
         os.replace(src, src.with_name(src.name + DAMAGED_SUFFIX))
+        if count == 0:
+            notes.append(f"nothing recoverable; original kept as {src.name}{DAMAGED_SUFFIX}")
     os.replace(tmp, src)
-    return FileReport(str(src), "recovered", count, note)
+    return FileReport(str(src), "recovered", count, "; ".join(notes), scan.bad_chunks)
 
 
 def _known_topics(info: dict[str, Any] | None) -> dict[str, TopicMeta]:
     out: dict[str, TopicMeta] = {}
-    for entry in (info or {}).get("topics_with_message_count") or []:
-        tm = entry.get("topic_metadata") or {}
-        if "name" in tm and "type" in tm:
-            qos = tm.get("offered_qos_profiles") or []
-            out[tm["name"]] = TopicMeta(
-                tm["name"], tm["type"],
-                qos if isinstance(qos, list) else qos_from_yaml(str(qos)),
-                tm.get("type_description_hash", ""), tm.get("serialization_format", "cdr"),
-            )
+    entries = (info or {}).get("topics_with_message_count")
+    for entry in entries if isinstance(entries, list) else []:
+        tm = entry.get("topic_metadata") if isinstance(entry, dict) else None
+        if not isinstance(tm, dict) or not isinstance(tm.get("name"), str) \
+                or not isinstance(tm.get("type"), str):
+            continue
+        qos = tm.get("offered_qos_profiles") or []
+        out[tm["name"]] = TopicMeta(
+            tm["name"], tm["type"],
+            [q for q in qos if isinstance(q, dict)] if isinstance(qos, list)
+            else qos_from_yaml(str(qos)),
+            str(tm.get("type_description_hash", "")), str(tm.get("serialization_format", "cdr")),
+        )
     return out
 
 
@@ -128,33 +259,49 @@ def metadata_from_files(
             ), 0])
             entry[1] += st.channel_message_counts.get(cid, 0) if st else 0
     old = old or {}
+    custom = old.get("custom_data")
+    distro = old.get("ros_distro")
     return build_metadata(
-        [(m, n) for m, n in topics.values()], metas, old.get("custom_data"), old.get("ros_distro")
+        [(m, n) for m, n in topics.values()], metas,
+        custom if isinstance(custom, dict) else None, distro if isinstance(distro, str) else None,
     )
 
 
 def recover_bag(path: str | os.PathLike[str], keep_damaged: bool = True) -> RecoverReport:
-    """Rebuild every incomplete file of a bag (directory or ``.mcap``) and its metadata."""
+    """Check and rebuild the files of a bag (directory or ``.mcap``) and its metadata.
+
+    Raises BagError, before touching anything, if ``path`` is neither an MCAP file nor
+    a bag directory.
+    """
     p = Path(path)
     if not p.exists():
         raise BagError(f"no bag at {p}")
+    if p.is_file():
+        check_mcap_file(p)
     old = read_metadata(p) if p.is_dir() else None
     known = _known_topics(old)
     report = RecoverReport(str(p))
     files = [f for f in bag_files(p) if ".recovering." not in f.name]
+    good: list[Path] = []
     for f in files:
-        if is_complete(f):
-            n = read_summary(f).statistics
-            report.files.append(FileReport(str(f), "ok", n.message_count if n else 0))
+        if not has_mcap_magic(f):
+            report.files.append(FileReport(str(f), "skipped", 0, "not an MCAP file; left as is"))
+            continue
+        ok, n = _check_file(f)
+        if ok:
+            report.files.append(FileReport(str(f), "ok", n))
         else:
             try:
                 report.files.append(_rebuild_file(f, known, keep_damaged))
             except OSError as exc:
                 raise BagError(f"cannot rewrite {f}: {exc.strerror or exc}") from exc
+        good.append(f)
+    if not good:
+        raise BagError(f"{p}: none of its storage files is an MCAP file; nothing changed")
     report.message_count = sum(f.messages for f in report.files)
     if p.is_dir():
         try:
-            write_metadata(p, metadata_from_files(p, files, old))
+            write_metadata(p, metadata_from_files(p, good, old))
         except OSError as exc:
             raise BagError(f"cannot write {p / 'metadata.yaml'}: {exc.strerror or exc}") from exc
     return report

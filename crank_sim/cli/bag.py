@@ -4,14 +4,27 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+from pathlib import Path
 
 from crank_sim.cli import CliError
+
+
+def _warn_metadata(bag: str) -> None:
+    """One warning line if the bag directory's metadata.yaml is unusable (it is ignored)."""
+    from crank_sim.bag.metadata import METADATA_FILE, metadata_problem
+
+    if Path(bag).is_dir() and (problem := metadata_problem(Path(bag))):
+        print(f"crank_sim: warning: {Path(bag) / METADATA_FILE} is {problem}; ignored, the "
+              f"storage files are read directly ('crank_sim bag recover {bag}' rewrites it)",
+              file=sys.stderr)
 
 
 def _info(args: argparse.Namespace) -> int:
     from crank_sim.bag.info import bag_info, format_info
     from crank_sim.bag.writer import BagError
 
+    _warn_metadata(args.bag)
     try:
         info = bag_info(args.bag)
     except BagError as exc:
@@ -25,13 +38,14 @@ def _export(args: argparse.Namespace) -> int:
     from crank_sim.bag.writer import BagError
     from crank_sim.io.files import FORMATS
 
+    _warn_metadata(args.bag)
     if args.out.lower().endswith(FORMATS):
         return _export_file(args)
     if not args.topic:
         raise CliError(f"--topic is required for --out {args.out} (.csv, .npz: one topic; "
                        f"{', '.join(FORMATS)}: all streams)")
     try:
-        res = export_topic(args.bag, args.topic, args.out)
+        res = export_topic(args.bag, args.topic, args.out, force=args.force)
     except BagError as exc:
         raise CliError(str(exc)) from None
     print(f"wrote {res['rows']} rows [{','.join(res['columns'])}] to {res['out']}")
@@ -61,9 +75,13 @@ def _recover(args: argparse.Namespace) -> int:
     except BagError as exc:
         raise CliError(str(exc)) from None
     for f in rep.files:
+        if f.status == "skipped":
+            print(f"{f.path}: skipped, {f.note}")
+            continue
         note = f" ({f.note})" if f.note else ""
         print(f"{f.path}: {f.status}, {f.messages} messages{note}")
-    print(f"{rep.path}: {rep.message_count} messages, {rep.recovered} file(s) rebuilt")
+    print(f"{rep.path}: {rep.message_count} messages, {rep.recovered} file(s) rebuilt, "
+          f"{rep.bad_chunks} damaged chunk(s) dropped")
     return 0
 
 
@@ -84,6 +102,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                                  "for .csv/.npz; .mf4/.tdms: default all)")
     p.add_argument("--out", required=True, metavar="F",
                    help="output file: .csv, .npz, .mf4 (ASAM MDF 4.10) or .tdms (NI TDMS)")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite an existing .csv/.npz output file")
     p.set_defaults(func=_export)
 
     p = sub.add_parser("recover", help="rebuild a bag whose recorder was killed")
