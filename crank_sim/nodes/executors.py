@@ -202,6 +202,22 @@ def first_line(exc: BaseException) -> str:
     return text.splitlines()[0] if text else type(exc).__name__
 
 
+def node_help(name: str, make_node) -> str:
+    """``--help`` text of a node's console script (the node is not started)."""
+    module = sys.modules.get(getattr(make_node, "__module__", ""), None)
+    doc = ((module.__doc__ if module else None) or make_node.__doc__ or "").strip()
+    first = doc.split("\n\n", 1)[0]
+    return (
+        f"usage: {name} [-h] [--ros-args [-p NAME:=VALUE] [--params-file FILE] "
+        "[-r FROM:=TO] [--log-level LEVEL] ...]\n\n"
+        f"{first}\n\n"
+        "Runs until SIGINT/SIGTERM. ROS arguments follow --ros-args: -p NAME:=VALUE sets a\n"
+        "parameter, --params-file FILE reads a ROS 2 params file, -r __ns:=/NS moves the node,\n"
+        "--log-level LEVEL. Parameters (units, ranges): see `crank_sim params` and README.\n"
+        "options:\n  -h, --help  show this help and exit (the node is not started)"
+    )
+
+
 def node_main(name: str, make_node, args: list[str] | None = None, kind: str | None = None,
               user_errors: tuple[type[BaseException], ...] = ()) -> int:
     """The console-script ``main`` of a node: init, spin until SIGINT/SIGTERM, clean up.
@@ -214,6 +230,15 @@ def node_main(name: str, make_node, args: list[str] | None = None, kind: str | N
     runs while the context is still up (it may log), the node is destroyed and
     the context shut down; exit code 0.
     """
+    argv = list(sys.argv[1:] if args is None else args[1:] if args and not
+                str(args[0]).startswith("-") else args)
+    user = argv[: argv.index("--ros-args")] if "--ros-args" in argv else argv
+    if "-h" in user or "--help" in user:
+        try:
+            print(node_help(name, make_node))
+        except BrokenPipeError:  # e.g. piped into head
+            pass
+        return 0
     with StopRequest() as stop:
         try:
             session = RosSession(args, stop=stop).__enter__()

@@ -76,3 +76,20 @@ def declare_spec(node, spec: ParamSpec) -> tuple[Any, str | None]:
     else:
         node.declare_parameter(spec.name, spec.default, descriptor(spec), ignore_override=True)
     return spec.default, f"{message}; using the default {spec.default!r}"
+
+
+def warn_unknown_overrides(node) -> list[str]:
+    """Log one warning per override (params file, ``-p``) that names no declared parameter.
+
+    rclpy ignores such keys silently (a typo would go unnoticed). Call after declaring
+    every parameter. Returns the warning texts.
+    """
+    overrides = getattr(node, "_parameter_overrides", None) or {}
+    out = []
+    for name in sorted(overrides):
+        if not node.has_parameter(name):
+            text = (f"parameter '{name}' (params file or -p override) is not a parameter of "
+                    f"{node.get_name()}; ignored")
+            node.get_logger().warning(text)
+            out.append(text)
+    return out

@@ -35,6 +35,7 @@ from crank_sim import streams
 from crank_sim.bag.metadata import qos_from_rclpy
 from crank_sim.bag.writer import BagError, BagWriter, Opener, StorageOptions
 from crank_sim.nodes.executors import node_main
+from crank_sim.nodes.params import warn_unknown_overrides
 
 NODE_NAME = "recorder"
 #: Most messages taken from one subscription per executor callback.
@@ -82,6 +83,7 @@ class RecorderNode(Node):
         p("discovery_period", 1.0, _desc("Seconds between topic discovery passes"))
         p("diagnostics_period", 1.0, _desc("Seconds between /diagnostics reports"))
         p("queue_depth", 1000, _desc("Subscription queue depth (KEEP_LAST)"))
+        self.unknown_parameter_warnings = warn_unknown_overrides(self)
         g = self._param
 
         options = StorageOptions(

@@ -46,7 +46,7 @@ from crank_sim.nodes.command_guard import SAFE_LOAD, CommandGuard, fully_qualifi
 from crank_sim.nodes.executors import node_main
 from crank_sim.nodes.messages import COMMAND_QOS, LATCHED_QOS, STREAM_QOS, block_to_msg
 from crank_sim.nodes.monitor import MonitorPublisher
-from crank_sim.nodes.params import coerce_types, declare_spec
+from crank_sim.nodes.params import coerce_types, declare_spec, warn_unknown_overrides
 from crank_sim.nodes.udp_output import UdpOutput
 from crank_sim.parameters import PARAMETERS, SPECS, ParameterError, Parameters
 from crank_sim.profiles import PROFILES
@@ -182,6 +182,9 @@ class SimulatorNode(Node):
             if error:
                 self.get_logger().error(error)
                 self.parameter_state = error
+        self.unknown_parameter_warnings = warn_unknown_overrides(self)
+        if self.unknown_parameter_warnings and self.parameter_state == "ok":
+            self.parameter_state = "; ".join(self.unknown_parameter_warnings)
         params = Parameters(values)
         try:
             assemble(params)

@@ -63,7 +63,7 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 from crank_sim.nodes.channel_views import ChannelViews
 from crank_sim.nodes.executors import node_main
 from crank_sim.nodes.messages import SENSOR_QOS, STREAM_QOS, block_to_msg, msg_to_block
-from crank_sim.nodes.params import coerce_types, declare_spec
+from crank_sim.nodes.params import coerce_types, declare_spec, warn_unknown_overrides
 from crank_sim.orders import SpeedTrack, StreamAnalyzer
 from crank_sim.parameters import ParameterError
 from crank_sim.spectrum_params import (
@@ -135,6 +135,7 @@ class SpectrumNode(Node):
             self._values[spec.name], error = declare_spec(self, spec)
             if error:
                 self.get_logger().error(error)
+        self.unknown_parameter_warnings = warn_unknown_overrides(self)
         try:
             self._settings = build_settings(self._values)
         except ParameterError as exc:  # an inconsistent combination: all defaults
