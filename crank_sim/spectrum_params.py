@@ -8,6 +8,8 @@ span several keys.
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -58,6 +60,9 @@ SPECTRUM_PARAMETERS: tuple[ParamSpec, ...] = (
     _p("n_peaks", 5, "", 1, 50, "peaks per channel in the peaks JSON"),
     _p("campbell_rpm_step", 100.0, "rpm", 1.0, 5000.0, "rpm bin width of the Campbell data"),
     _p("campbell_rpm_max", 8000.0, "rpm", 100.0, 50000.0, "upper end of the Campbell rpm bins"),
+    _p("max_memory_mb", 1024.0, "MB", 16.0, 1e6,
+       "memory budget of the analysis (frames, averages, Campbell data of every channel); "
+       "settings estimated above it are refused"),
 )
 
 SPECTRUM_SPECS: dict[str, ParamSpec] = {p.name: p for p in SPECTRUM_PARAMETERS}
@@ -73,6 +78,75 @@ def check_values(values: Mapping[str, Any]) -> dict[str, Any]:
     return parameters.check_values(SPECTRUM_SPECS, values)
 
 
+@functools.lru_cache(maxsize=1)
+def planning_channels() -> int:
+    """Channels the node analyses at most from the simulator: both streams, largest model.
+
+    The angular stream of the wideband damper (two rings) plus the transverse stream;
+    read from the model and :mod:`crank_sim.streams`, not hard-coded.
+    """
+    from crank_sim.model import assemble
+    from crank_sim.parameters import Parameters
+    from crank_sim.streams import angular_columns, transverse_columns
+
+    dofs = assemble(Parameters().updated({"damper": "wideband"})).dofs
+    return len(angular_columns(dofs)) - 1 + len(transverse_columns()) - 1
+
+
+def _rolling_bytes(length: int, overlap: float, averaging: str, averages: int) -> int:
+    """Bytes one channel of a :class:`~crank_sim.spectrum.RollingSpectrum` can hold at once.
+
+    Sample buffer (2 length + hop), one transform of up to ``1 + (length + hop) // hop``
+    frames (windowed copies, complex spectra, power), and the averages: the running mean
+    and the newest power (exponential) or ``averages`` frames plus the stacked copy made
+    to average them (last_n).
+    """
+    hop = max(1, round(length * (1.0 - overlap)))
+    bins = length // 2 + 1
+    frames = 1 + (length + hop) // hop
+    buffer = 8 * (2 * length + hop)
+    transform = 8 * frames * (2 * length + 3 * bins)
+    kept = 2 * averages + 1 if averaging == "last_n" else 2
+    return buffer + transform + 8 * bins * (kept + 2)
+
+
+def estimate_memory_bytes(values: Mapping[str, Any], channels: int | None = None) -> int:
+    """Memory (bytes) the analysis keeps with settings ``values`` for ``channels`` channels.
+
+    Time spectrum and order spectrum (:func:`_rolling_bytes` each) and the Campbell
+    table (rpm bins x orders, sum and amplitude copy) per channel; ``channels`` defaults
+    to :func:`planning_channels`.
+    """
+    v = {**defaults(), **values}
+    n = planning_channels() if channels is None else int(channels)
+    cycles, spr = int(v["order_cycles"]), int(v["samples_per_rev"])
+    per_channel = _rolling_bytes(int(v["length"]), float(v["overlap"]), v["averaging"],
+                                 int(v["averages"]))
+    per_channel += _rolling_bytes(2 * cycles * spr, float(v["overlap"]), v["averaging"],
+                                  int(v["averages"]))
+    rpm_bins = math.ceil(float(v["campbell_rpm_max"]) / float(v["campbell_rpm_step"]))
+    orders = int(float(v["max_order"]) * 2 * cycles) + 1
+    per_channel += 8 * 2 * rpm_bins * orders
+    return n * per_channel + (1 << 20)
+
+
+def check_memory(values: Mapping[str, Any], channels: int | None = None) -> None:
+    """ParameterError if the settings are estimated above ``max_memory_mb``."""
+    v = {**defaults(), **values}
+    n = planning_channels() if channels is None else int(channels)
+    need = estimate_memory_bytes(v, n)
+    cap = float(v["max_memory_mb"]) * 1e6
+    if need > cap:
+        raise ParameterError(
+            f"parameter 'max_memory_mb' = {v['max_memory_mb']:g} MB: the spectrum settings "
+            f"(length {v['length']}, overlap {v['overlap']:g}, averaging {v['averaging']} "
+            f"x{v['averages']}, order frames of {2 * v['order_cycles'] * v['samples_per_rev']} "
+            f"samples, Campbell {v['campbell_rpm_max']:g}/{v['campbell_rpm_step']:g} rpm) "
+            f"needs about {need / 1e9:.2f} GB for {n} channels; lower length, averages or "
+            "overlap, use exponential averaging, or raise max_memory_mb"
+        )
+
+
 def build_settings(values: Mapping[str, Any]) -> AnalyzerSettings:
     """Core settings from a complete value mapping; ParameterError names the offending keys."""
     v = {**defaults(), **check_values(values)}
@@ -86,6 +160,7 @@ def build_settings(values: Mapping[str, Any]) -> AnalyzerSettings:
             f"parameter 'campbell_rpm_step' = {v['campbell_rpm_step']:g} must be below "
             f"campbell_rpm_max = {v['campbell_rpm_max']:g} rpm"
         )
+    check_memory(v)
     spectrum = SpectrumConfig(
         window=v["window"],
         length=v["length"],

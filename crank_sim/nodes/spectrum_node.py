@@ -71,6 +71,7 @@ from crank_sim.spectrum_params import (
     SPECTRUM_PARAMETERS,
     SPECTRUM_SPECS,
     build_settings,
+    check_memory,
 )
 from crank_sim.streams import (
     DEFAULT_NAMESPACE,
@@ -95,7 +96,7 @@ STREAMS: dict[str, tuple[str, str, str]] = {
 }
 #: Keys whose change only needs a new timer or speed setting, not new analyzers.
 _LIGHT_KEYS = {"publish_rate", "n_peaks", "scaling", "fallback_rpm", "speed_timeout",
-               "channel_topics"}
+               "channel_topics", "max_memory_mb"}
 #: A stream time this far (s) behind the newest one means a new stream epoch.
 _EPOCH_JUMP_S = 1.0
 WARN_THROTTLE_S = 5.0
@@ -247,6 +248,14 @@ class SpectrumNode(Node):
             for columns, group in groupby(items, key=lambda item: item[0]):
                 analyzer = self.analyzers.get(key)
                 if analyzer is None or analyzer.columns != columns:
+                    others = sum(len(a.channels) for k, a in self.analyzers.items() if k != key)
+                    try:  # a stream with more channels than planned must fit the budget too
+                        check_memory(self._values, others + len(columns) - 1)
+                    except ParameterError as exc:
+                        self.analyzers.pop(key, None)
+                        self._drop(f"stream '{STREAMS[key][0]}' ({len(columns) - 1} channels)",
+                                   exc)
+                        continue
                     analyzer = StreamAnalyzer(columns, self._speed, self._settings)
                     self.analyzers[key] = analyzer
                 blocks = [block for _, block in group]
