@@ -19,6 +19,8 @@ from crank_sim.parameters import ParameterError, ParamSpec
 from crank_sim.spectrum import AVERAGING, SCALINGS, WINDOWS, SpectrumConfig
 
 NODE_NAME = "spectrum_node"
+#: Choices of ``input_qos``.
+INPUT_QOS = ("reliable", "best_effort")
 
 
 def _p(name, default, unit, lo, hi, description) -> ParamSpec:
@@ -63,6 +65,12 @@ SPECTRUM_PARAMETERS: tuple[ParamSpec, ...] = (
     _p("max_memory_mb", 1024.0, "MB", 16.0, 1e6,
        "memory budget of the analysis (frames, averages, Campbell data of every channel); "
        "settings estimated above it are refused"),
+    # --- input (issue 12: dropped blocks restart averaging, so the default is lossless) ---
+    _c("input_qos", "reliable", INPUT_QOS,
+       "stream subscriptions: reliable (no block lost while the queue holds) or best_effort "
+       "(sensor-data style; DDS may drop blocks, each drop restarts averaging)"),
+    _p("input_depth", 100, "blocks", 1, 10000,
+       "subscription queue depth (KEEP_LAST); 100 = 1 s of blocks, rides out a long FFT"),
 )
 
 SPECTRUM_SPECS: dict[str, ParamSpec] = {p.name: p for p in SPECTRUM_PARAMETERS}

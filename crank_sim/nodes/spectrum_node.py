@@ -1,6 +1,7 @@
 """ROS 2 node ``spectrum_node``: rolling spectra, engine-order spectra and peaks of the streams.
 
-Subscribes (relative names, namespace ``/crank`` by default, sensor-data QoS):
+Subscribes (relative names, namespace ``/crank`` by default; QoS from the
+parameters ``input_qos``, default reliable, and ``input_depth``, default 100):
 ``angular_displacement`` and ``transverse_displacement`` (blocks in the
 :mod:`crank_sim.streams` layout) and ``speed_rpm`` (``std_msgs/Float64``; each
 sample is stamped with the newest stream time received, see
@@ -23,11 +24,15 @@ Publishes at ``publish_rate`` (reliable, :data:`~crank_sim.nodes.messages.STREAM
     {"schema": "crank_sim.spectrum_peaks/1",
      "stamp_ns": int,              # node clock at publishing
      "window": str, "scaling": str, "length": int, "overlap": float,
+     "input_qos": "reliable" | "best_effort",
      "streams": {"angular" | "transverse": {
         "t": float,                # stream time of the newest sample, s
         "fs": float, "df_hz": float, "order_resolution": float,
         "frames": int,             # spectrum frames averaged since the last restart
         "order_frames": int, "restarts": int,
+        "received_blocks": int,    # input blocks received
+        "dropped_blocks": int,     # blocks missing (sample-index gaps in t), and
+        "dropped_samples": int,    #   the samples they held
         "rpm": float | null,       # speed at t (rpm), source in "rpm_source"
         "rpm_source": "speed_rpm" | "fallback_rpm" | null,
         "channels": {<channel>: {
@@ -50,19 +55,23 @@ from __future__ import annotations
 
 import json
 import sys
+import time
+from dataclasses import dataclass
 from functools import partial
 from itertools import groupby
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from crank_sim.nodes.channel_views import ChannelViews
 from crank_sim.nodes.executors import node_main
-from crank_sim.nodes.messages import SENSOR_QOS, STREAM_QOS, block_to_msg, msg_to_block
+from crank_sim.nodes.messages import STREAM_QOS, block_to_msg, msg_to_block
 from crank_sim.nodes.params import coerce_types, declare_spec, warn_unknown_overrides
 from crank_sim.orders import SpeedTrack, StreamAnalyzer
 from crank_sim.parameters import ParameterError
@@ -77,6 +86,7 @@ from crank_sim.streams import (
     DEFAULT_NAMESPACE,
     TIME_COLUMN,
     TOPIC_ANGULAR,
+    TOPIC_DIAGNOSTICS,
     TOPIC_ORDERS_ANGULAR,
     TOPIC_ORDERS_TRANSVERSE,
     TOPIC_PEAKS,
@@ -96,7 +106,10 @@ STREAMS: dict[str, tuple[str, str, str]] = {
 }
 #: Keys whose change only needs a new timer or speed setting, not new analyzers.
 _LIGHT_KEYS = {"publish_rate", "n_peaks", "scaling", "fallback_rpm", "speed_timeout",
-               "channel_topics", "max_memory_mb"}
+               "channel_topics", "max_memory_mb", "input_qos", "input_depth"}
+#: Keys whose change re-creates the input subscriptions.
+_INPUT_KEYS = {"input_qos", "input_depth"}
+DIAGNOSTICS_PERIOD_S = 1.0
 #: A stream time this far (s) behind the newest one means a new stream epoch.
 _EPOCH_JUMP_S = 1.0
 WARN_THROTTLE_S = 5.0
@@ -158,10 +171,14 @@ class SpectrumNode(Node):
         self._inbox: dict[str, list[tuple[tuple[str, ...], np.ndarray]]] = {k: [] for k in STREAMS}
         self._pub_spectrum = {}
         self._pub_orders = {}
-        for key, (topic, spectrum_topic, orders_topic) in STREAMS.items():
-            self.create_subscription(
-                Float64MultiArray, topic, partial(self._on_block, key), SENSOR_QOS
-            )
+        #: Sample-index gaps in t of each input stream (blocks lost before the analysis).
+        self.input_gaps = {k: InputGaps() for k in STREAMS}
+        self._subs: list = []
+        self._make_subscriptions()
+        self._pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 10)
+        self._next_diag = 0.0
+        self._diag_dropped = 0
+        for key, (_, spectrum_topic, orders_topic) in STREAMS.items():
             self._pub_spectrum[key] = self.create_publisher(
                 Float64MultiArray, spectrum_topic, STREAM_QOS
             )
@@ -170,7 +187,6 @@ class SpectrumNode(Node):
             )
         self._pub_peaks = self.create_publisher(String, TOPIC_PEAKS, STREAM_QOS)
         self._views = ChannelViews(self)  # per-channel, channel-major copies for viewers
-        self.create_subscription(Float64, TOPIC_SPEED, self._on_speed, SENSOR_QOS)
         self._timer = self.create_timer(1.0 / self._values["publish_rate"], self._publish)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -207,6 +223,8 @@ class SpectrumNode(Node):
         self._values.update(changes)
         self._speed.fallback_rpm = float(self._values["fallback_rpm"])
         self._speed.timeout = float(self._values["speed_timeout"])
+        if set(changes) & _INPUT_KEYS:
+            self._make_subscriptions()
         if "publish_rate" in changes:
             self.destroy_timer(self._timer)
             self._timer = self.create_timer(1.0 / self._values["publish_rate"], self._publish)
@@ -218,6 +236,23 @@ class SpectrumNode(Node):
             )
 
     # --- input ---------------------------------------------------------------
+    def input_qos(self) -> QoSProfile:
+        """The subscription QoS of the streams and speed_rpm (``input_qos``, ``input_depth``)."""
+        reliable = self._values["input_qos"] == "reliable"
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(self._values["input_depth"]),
+                          reliability=ReliabilityPolicy.RELIABLE if reliable
+                          else ReliabilityPolicy.BEST_EFFORT)
+
+    def _make_subscriptions(self) -> None:
+        """(Re)create the input subscriptions with the current QoS parameters."""
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        qos = self.input_qos()
+        self._subs = [self.create_subscription(Float64MultiArray, topic,
+                                               partial(self._on_block, key), qos)
+                      for key, (topic, _, _) in STREAMS.items()]
+        self._subs.append(self.create_subscription(Float64, TOPIC_SPEED, self._on_speed, qos))
+
     def _drop(self, what: str, exc: Exception) -> None:
         self.dropped += 1
         self.get_logger().warning(
@@ -234,6 +269,7 @@ class SpectrumNode(Node):
         if block.shape[0] == 0:
             return
         self._advance_stream_time(float(block[0, 0]), float(block[-1, 0]))
+        self.input_gaps[key].add(float(block[0, 0]), float(block[-1, 0]), block.shape[0])
         self._inbox[key].append((columns, block))
         self.received[key] += 1
 
@@ -305,7 +341,9 @@ class SpectrumNode(Node):
                 if views:
                     self._views.publish(STREAMS[key][2], cols, orders)
             if analyzer.last_t is not None:
-                streams[key] = analyzer.summary(int(self._values["n_peaks"]))
+                streams[key] = {**analyzer.summary(int(self._values["n_peaks"])),
+                                **self.input_gaps[key].as_dict()}
+        self._publish_diagnostics()
         if not streams:
             return
         doc = {
@@ -315,6 +353,7 @@ class SpectrumNode(Node):
             "scaling": scaling,
             "length": int(self._values["length"]),
             "overlap": float(self._values["overlap"]),
+            "input_qos": self._values["input_qos"],
             "streams": streams,
         }
         try:
@@ -324,6 +363,78 @@ class SpectrumNode(Node):
             return
         self._pub_peaks.publish(String(data=text))
         self.published += 1
+
+
+    def _publish_diagnostics(self) -> None:
+        """``/diagnostics`` once a second: input blocks received and dropped per stream.
+
+        WARN while blocks were dropped since the previous report.
+        """
+        now = time.monotonic()
+        if now < self._next_diag:
+            return
+        self._next_diag = now + DIAGNOSTICS_PERIOD_S
+        values = {"input_qos": self._values["input_qos"],
+                  "input_depth": str(self._values["input_depth"])}
+        for key, gaps in self.input_gaps.items():
+            analyzer = self.analyzers.get(key)
+            for name, value in gaps.as_dict().items():
+                values[f"{key}_{name}"] = str(value)
+            values[f"{key}_restarts"] = str(analyzer.restarts if analyzer else 0)
+            spec = analyzer.spectrum if analyzer else None
+            values[f"{key}_frames"] = str(spec.frames if spec is not None else 0)
+        dropped = sum(g.dropped_blocks for g in self.input_gaps.values())
+        if dropped > self._diag_dropped:
+            level = DiagnosticStatus.WARN
+            message = (f"{dropped - self._diag_dropped} input block(s) dropped in the last "
+                       f"{DIAGNOSTICS_PERIOD_S:g} s ({dropped} in all; input_qos "
+                       f"{self._values['input_qos']}): averaging restarted")
+        else:
+            level, message = DiagnosticStatus.OK, f"analysing ({dropped} input blocks dropped)"
+        self._diag_dropped = dropped
+        status = DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: spectrum",
+                                  message=message, hardware_id="crank_sim",
+                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self._pub_diag.publish(arr)
+
+
+@dataclass
+class InputGaps:
+    """Blocks missing from one input stream, from sample-index gaps in ``t``.
+
+    A block whose first ``t`` lies k sample periods after the sample that
+    should follow the previous block lost k samples (``dropped_samples``),
+    that is about k / block length blocks (``dropped_blocks``; at least 1 per
+    gap). The period is the block's own ``t`` step. ``t`` going back (a new
+    stream epoch) is not a drop. A gap the simulator reported (a stall) counts
+    too: the spectrum node cannot tell it from a block DDS dropped.
+    """
+
+    received_blocks: int = 0
+    dropped_blocks: int = 0
+    dropped_samples: int = 0
+    _next_t: float | None = None
+    _period: float | None = None
+
+    def add(self, t_first: float, t_last: float, rows: int) -> int:
+        """Record a block of ``rows`` samples from ``t_first`` to ``t_last`` (s); samples lost."""
+        self.received_blocks += 1
+        if rows > 1:
+            self._period = (t_last - t_first) / (rows - 1)
+        missing = 0
+        if self._next_t is not None and self._period:
+            missing = max(0, round((t_first - self._next_t) / self._period))
+            if missing:
+                self.dropped_samples += missing
+                self.dropped_blocks += max(1, round(missing / rows))
+        self._next_t = t_last + self._period if self._period else None
+        return missing
+
+    def as_dict(self) -> dict[str, int]:
+        return {"received_blocks": self.received_blocks, "dropped_blocks": self.dropped_blocks,
+                "dropped_samples": self.dropped_samples}
 
 
 def main(args: list[str] | None = None) -> int:

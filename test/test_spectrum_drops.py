@@ -1,0 +1,143 @@
+"""Spectrum input drops (issue 12, item 8): counted, reported, and avoided by default.
+
+Before: the spectrum node subscribed best effort with depth 5, so blocks that
+DDS dropped (or that overflowed the 5-deep queue while a long FFT ran) silently
+restarted the averaging and a 524288-point frame (26 s at 20 kHz) never
+completed.
+"""
+
+import json
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray, String
+
+from crank_sim import streams
+from crank_sim.domains import release_domain_id, reserve_domain_id
+from crank_sim.nodes.messages import STREAM_QOS, block_to_msg
+from crank_sim.nodes.simulator_node import SimulatorNode
+from crank_sim.nodes.spectrum_node import SpectrumNode
+from crank_sim.spectrum_params import SPECTRUM_SPECS
+
+FS = 20000.0
+N = 200  # samples per block
+
+
+class SpectrumRig:
+    """A private context: the spectrum node, a probe, optionally the simulator node."""
+
+    def __init__(self, simulator=None, **spectrum):
+        self.ctx = rclpy.context.Context()
+        self.domain = reserve_domain_id()
+        rclpy.init(context=self.ctx, domain_id=self.domain)
+        self.nodes = []
+        if simulator is not None:
+            self.nodes.append(SimulatorNode(context=self.ctx, parameter_overrides=[
+                Parameter(k, value=v) for k, v in simulator.items()]))
+        self.node = SpectrumNode(context=self.ctx, parameter_overrides=[
+            Parameter(k, value=v) for k, v in spectrum.items()])
+        self.probe = rclpy.create_node("probe", context=self.ctx)
+        self.peaks, self.diags = [], []
+        self.probe.create_subscription(String, f"/crank/{streams.TOPIC_PEAKS}",
+                                       lambda m: self.peaks.append(json.loads(m.data)), 10)
+
+        def on_diag(msg):
+            for s in msg.status:
+                if s.name.endswith(": spectrum"):
+                    self.diags.append((s.level, s.message, {kv.key: kv.value for kv in s.values}))
+
+        self.probe.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+        self.pub = self.probe.create_publisher(Float64MultiArray,
+                                               f"/crank/{streams.TOPIC_ANGULAR}", STREAM_QOS)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        for n in (*self.nodes, self.node, self.probe):
+            self.executor.add_node(n)
+
+    def spin_until(self, cond, timeout=10.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+            if cond():
+                return True
+        return False
+
+    def close(self):
+        self.executor.shutdown()
+        for n in (*self.nodes, self.node, self.probe):
+            n.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+        release_domain_id(self.domain)
+
+
+def _block(k: int) -> Float64MultiArray:
+    n = np.arange(k * N, (k + 1) * N)
+    t = n / FS
+    return block_to_msg(("t", "phi_L", "phi_P"),
+                        np.column_stack([t, 1e-3 * np.sin(2e3 * t), 1e-3 * np.cos(2e3 * t)]))
+
+
+def test_dropped_blocks_are_counted_in_peaks_and_diagnostics():
+    rig = SpectrumRig(length=1024)
+    try:
+        assert rig.spin_until(lambda: rig.pub.get_subscription_count() > 0)
+        sent = [k for k in range(40) if k not in (10, 20, 21, 22)]  # 1 + 3 blocks lost
+        for k in sent:
+            rig.pub.publish(_block(k))
+            rig.spin_until(lambda: False, timeout=0.005)
+        assert rig.spin_until(lambda: rig.node.received["angular"] == len(sent))
+        assert rig.spin_until(lambda: rig.peaks and rig.peaks[-1]["streams"]["angular"]
+                              ["received_blocks"] == len(sent))
+        s = rig.peaks[-1]["streams"]["angular"]
+        assert s["dropped_blocks"] == 4 and s["dropped_samples"] == 4 * N
+        assert s["restarts"] == 2  # each gap restarted the averaging, as before
+        assert rig.peaks[-1]["input_qos"] == "reliable"
+        assert rig.spin_until(lambda: rig.diags and rig.diags[-1][2]["angular_dropped_blocks"]
+                              == "4", timeout=5)
+        level, message, diag = rig.diags[-1]
+        assert diag["input_qos"] == "reliable" and diag["angular_dropped_samples"] == str(4 * N)
+    finally:
+        rig.close()
+
+
+def test_input_qos_is_a_parameter():
+    spec = SPECTRUM_SPECS["input_qos"]
+    assert spec.default == "reliable" and set(spec.choices) == {"reliable", "best_effort"}
+    rig = SpectrumRig(input_qos="best_effort")
+    try:
+        topic = f"/crank/{streams.TOPIC_ANGULAR}"
+
+        def reliability():
+            infos = rig.probe.get_subscriptions_info_by_topic(topic)
+            return [i.qos_profile.reliability for i in infos if i.node_name == "spectrum_node"]
+
+        assert rig.spin_until(lambda: reliability() == [ReliabilityPolicy.BEST_EFFORT])
+        res = rig.node.set_parameters([Parameter("input_qos", value="reliable")])[0]
+        assert res.successful
+        assert rig.spin_until(lambda: reliability() == [ReliabilityPolicy.RELIABLE])
+        res = rig.node.set_parameters([Parameter("input_qos", value="fast")])[0]
+        assert not res.successful and "reliable, best_effort" in res.reason
+    finally:
+        rig.close()
+
+
+def test_default_configuration_completes_frames_of_the_maximum_length():
+    """524288 points at 20 kHz (26.2 s of stream), simulator at twice real time, one process."""
+    rig = SpectrumRig(simulator={"time_scale": 2.0, "monitor_rate": 0.0},
+                      length=int(SPECTRUM_SPECS["length"].hi))
+    try:
+        def done():
+            s = rig.peaks[-1]["streams"] if rig.peaks else {}
+            return all(s.get(k, {}).get("frames", 0) >= 1 for k in ("angular", "transverse"))
+
+        assert rig.spin_until(done, timeout=90)
+        for key in ("angular", "transverse"):
+            s = rig.peaks[-1]["streams"][key]
+            assert s["restarts"] == 0 and s["dropped_blocks"] == 0, (key, s)
+            assert s["t"] >= 524288 / FS
+    finally:
+        rig.close()
