@@ -63,14 +63,21 @@ LATCHED_QOS = qos_profile("reliable", "transient_local", "keep_last", 1)
 
 
 def _duration(ns: int) -> dict[str, int]:
+    """rosbag2 duration; 0 (RMW_DURATION_UNSPECIFIED, the DDS default) is infinite."""
     ns = int(ns)
-    if ns >= _INFINITE_NS or ns < 0:
+    if ns >= _INFINITE_NS or ns <= 0:
         return dict(INFINITE)
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
 def qos_from_rclpy(profile: Any) -> dict[str, Any]:
-    """rosbag2 v9 dict of an ``rclpy.qos.QoSProfile`` (e.g. from publisher endpoint info)."""
+    """rosbag2 v9 dict of an ``rclpy.qos.QoSProfile`` (e.g. from publisher endpoint info).
+
+    Policies a declared profile leaves at the system default are recorded as the
+    middleware offers them (what graph introspection reports for the publisher, and
+    so what rosbag2 records): liveliness ``automatic``, unspecified durations infinite.
+    """
+    liveliness = profile.liveliness.name.lower()
     return {
         "history": profile.history.name.lower(),
         "depth": int(profile.depth),
@@ -78,7 +85,7 @@ def qos_from_rclpy(profile: Any) -> dict[str, Any]:
         "durability": profile.durability.name.lower(),
         "deadline": _duration(profile.deadline.nanoseconds),
         "lifespan": _duration(profile.lifespan.nanoseconds),
-        "liveliness": profile.liveliness.name.lower(),
+        "liveliness": "automatic" if liveliness == "system_default" else liveliness,
         "liveliness_lease_duration": _duration(profile.liveliness_lease_duration.nanoseconds),
         "avoid_ros_namespace_conventions": bool(profile.avoid_ros_namespace_conventions),
     }
