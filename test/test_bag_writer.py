@@ -278,21 +278,39 @@ def test_split_by_size_or_duration(how: str, tmp_path: Path) -> None:
     bag = write_result_bag(r, tmp_path / "s", options=opts)
     info = read_metadata(bag)
     names = info["relative_file_paths"]
-    assert len(names) >= 3 and names[:3] == ["s_0.mcap", "s_1.mcap", "s_2.mcap"]
-    assert sum(f["message_count"] for f in info["files"]) == info["message_count"]
+    assert len(names) >= 3 and names == [f"s_{i}.mcap" for i in range(len(names))]
+    assert [f["path"] for f in info["files"]] == names
+    want = expected_counts(r)
+    assert info["message_count"] == sum(want.values())
     got = read_all_rosbags(bag)
-    assert {k: len(v) for k, v in got.items()} == expected_counts(r)
+    assert {k: len(v) for k, v in got.items()} == want
     check_stream(got[ANG], streams.angular_columns(DOFS), r.fs, len(r.t))
-    for name in names:
+    ang_t = []
+    for name, entry in zip(names, info["files"], strict=True):
         size = (bag / name).stat().st_size
-        with open(bag / name, "rb") as fh:
-            s = make_reader(fh).get_summary()
-        span = (s.statistics.message_end_time - s.statistics.message_start_time) * 1e-9
+        with open(bag / name, "rb") as fh:  # each file on its own, with mcap's reader
+            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+            s = reader.get_summary()
+            times, blocks = [], []
+            for _, ch, msg, decoded in reader.iter_decoded_messages():
+                times.append(msg.log_time)
+                if ch.topic == ANG:
+                    width = decoded.layout.dim[1].size
+                    blocks.append(np.asarray(decoded.data).reshape(-1, width)[:, 0])
+        # the metadata's per-file figures are the file's own, counted here
+        assert entry["message_count"] == len(times) == s.statistics.message_count > 0
+        assert entry["starting_time"]["nanoseconds_since_epoch"] == min(times)
+        assert entry["duration"]["nanoseconds"] == max(times) - min(times)
+        span = (max(times) - min(times)) * 1e-9
         if how == "size":
             assert size <= 400_000 + 64 * 1024  # summary and last message may overshoot
         else:
             assert span < 0.5
         assert len(s.channels) == 5  # every file is self-contained
+        ang_t.extend(blocks)
+    # files split the stream in order, each block once: together the whole sample grid
+    t = np.concatenate(ang_t)
+    np.testing.assert_allclose(t, r.t, rtol=0, atol=1e-9)
 
 
 def test_refuses_non_empty_directory(tmp_path: Path) -> None:

@@ -90,7 +90,10 @@ def test_simulate_csv_and_sweep_and_json(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args, expected", [
-    (["modes", "--set", "k_thth=nan"], "k_thth"),
+    # the parameter layer's own message (assemble's NaN guard says "non-finite ...")
+    (["modes", "--set", "k_thth=nan"], "parameter 'k_thth' = 'nan' is out of range; "
+                                       "allowed [1, 1e+10] N m/rad"),
+    (["modes", "--set", "I_kP=-0.001"], "parameter 'I_kP' = '-0.001' is out of range"),
     (["modes", "--set", "k_thth=-5"], "allowed [1, 1e+10] N m/rad"),
     (["modes", "--set", "zzz=1"], "unknown parameter 'zzz'"),
     (["modes", "--set", "novalue"], "expected KEY=VALUE"),

@@ -181,11 +181,12 @@ def test_console_script_target_exists(script):
     target = _console_scripts()[script]
     module, func = target.split(":")
     path = _module_file(module)
-    if path is None:
-        if module == "crank_sim.cli":
-            pytest.fail("crank_sim.cli (the main CLI) must exist")
-        pytest.skip(f"{module} not written yet")
+    assert path is not None, f"console script {script}: module {module} does not exist"
     assert _defines(path, func), f"{path.relative_to(ROOT)} defines no top-level {func}"
+    # and the installed entry point resolves to a callable
+    import importlib
+
+    assert callable(getattr(importlib.import_module(module), func)), target
 
 
 def test_cli_main_is_callable():

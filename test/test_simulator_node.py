@@ -18,6 +18,7 @@ from crank_sim import streams
 from crank_sim.domains import release_domain_id, reserve_domain_id
 from crank_sim.nodes.messages import LATCHED_QOS, SENSOR_QOS, msg_to_block
 from crank_sim.nodes.simulator_node import SimulatorNode
+from crank_sim.parameters import SPECS
 
 # The probe must see every block, also in the faster-than-real-time mode.
 PROBE_QOS = rclpy.qos.QoSProfile(depth=1000, reliability=rclpy.qos.ReliabilityPolicy.RELIABLE)
@@ -175,11 +176,26 @@ def test_runtime_damper_change_keeps_time_continuous(rig):
     assert np.abs(np.diff(phi_p)).max() < 20 * np.median(np.abs(np.diff(phi_p))) + 1e-9
 
 
-@pytest.mark.parametrize("rig", [{"k_thth": -5.0, "load": 3.0}], indirect=True)
-def test_bad_overrides_at_start_fall_back_to_defaults(rig):
-    assert rig.node.get_parameter("k_thth").value == 1.2e5
-    assert rig.node.get_parameter("load").value == 0.0
-    assert "k_thth" in rig.node.parameter_state or "load" in rig.node.parameter_state
+#: k_nn12 beyond sqrt(k_nn11 k_nn22): every value in range, K_s not positive definite.
+NON_PD_K_NN12 = 2.0 * max(SPECS["k_nn11"].default, SPECS["k_nn22"].default)
+
+
+@pytest.mark.parametrize(("rig", "key", "expected"), [
+    ({"k_thth": -5.0}, "k_thth", ["parameter 'k_thth'", "allowed [1, 1e+10] N m/rad",
+                                  "using the default 120000.0"]),
+    ({"load": 3.0}, "load", ["parameter 'load'", "allowed [0, 1]", "using the default 0.0"]),
+    ({"c_TVD": "soft"}, "c_TVD", ["parameter 'c_TVD'", "allowed [0, 1e+06] N m s/rad"]),
+    ({"k_nn12": NON_PD_K_NN12}, "k_nn12",
+     ["not positive definite", "k_nn11, k_nn12, k_nn22"]),
+], indirect=["rig"], ids=["range", "command-range", "type", "not-positive-definite"])
+def test_bad_overrides_at_start_fall_back_to_defaults(rig, key, expected):
+    node = rig.node
+    default = SPECS[key].default
+    assert node.get_parameter(key).value == default  # the refused value is not stored
+    assert node.sim.params[key] == default  # and not simulated
+    state = node.parameter_state
+    for text in expected:
+        assert text in state, (text, state)
     assert rig.spin_until(lambda: len(rig.blocks["angular"]) >= 1)
 
 
