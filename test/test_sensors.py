@@ -114,23 +114,88 @@ def test_encoder_noise_statistics_with_a_seed():
     assert np.allclose(edges * 1e6, np.round(edges * 1e6), atol=1e-6)
 
 
-def test_sensors_are_reproducible_and_independent_of_block_size():
-    p = Parameters().updated({"fs": 10000.0, "speed_rpm": 2500.0, "load": 0.5,
-                              "encoder_jitter": 1e-6, "accelerometer_noise": 1.0,
-                              "accelerometer_rate": 4000.0})
-    r = simulate(p, 0.3)
-    for cls in (EncoderIAS, Accelerometer):
-        a = feed(cls(p, r), result_blocks(r, 3000))
-        b = feed(cls(p, r), result_blocks(r, 217))
-        assert np.array_equal(a, b), cls.__name__
-        c = feed(cls(p.updated({"sensor_seed": 1}), r), result_blocks(r, 3000))
-        assert not np.array_equal(a, c), cls.__name__
-    # the live simulator's blocks give the same stream as the batch result
+def ideal_edges(t: np.ndarray, alpha: np.ndarray, lines: int) -> np.ndarray:
+    """Times (s) the disc angle ``alpha`` (rad, increasing) reaches each line k 2 pi / lines,
+    by plain linear interpolation of the samples (the documented edge model)."""
+    assert np.all(np.diff(alpha) > 0)
+    pitch = 2 * np.pi / lines
+    k = np.arange(np.floor(alpha[0] / pitch) + 1, np.floor(alpha[-1] / pitch) + 1)
+    return np.interp(k * pitch, alpha, t)
+
+
+def bearing_acceleration_by_differences(r, gamma: float) -> np.ndarray:
+    """Middle-journal acceleration along direction ``gamma`` (rad): the fixed-frame
+    displacement s = mean over cranks of u_n cos a - u_t sin a, differentiated twice
+    numerically (4th-order central differences). Independent of the equation of motion."""
+    w = r.rpm[0] * np.pi / 30.0
+    theta = w * r.t  # constant speed, angle 0 at sample 0
+    s = np.zeros_like(theta)
+    for i, offset in ((1, 0.0), (2, np.radians(Parameters()["cylinder2_offset"]))):
+        a = theta - offset - gamma
+        un, ut = r.q[:, r.dofs.index(f"u_n{i}")], r.q[:, r.dofs.index(f"u_t{i}")]
+        s += 0.5 * (un * np.cos(a) - ut * np.sin(a))
+    h = 1.0 / r.fs
+    out = np.full_like(s, np.nan)
+    out[2:-2] = (-s[4:] + 16 * s[3:-1] - 30 * s[2:-2] + 16 * s[1:-3] - s[:-4]) / (12 * h * h)
+    return out
+
+
+def test_sensors_against_independent_references_and_reproducible():
+    p = Parameters().updated({"fs": 50000.0, "speed_rpm": 2500.0, "load": 0.5,
+                              "encoder_jitter": 0.0, "encoder_line_error": 0.0,
+                              "encoder_clock": 1e10})
+    r = simulate(p, 0.1)
+    # encoder: every pulse interval against the crossing times of the disc angle
+    enc = EncoderIAS(p, r)
+    got = pulses(enc, result_blocks(r, 1234))
+    alpha = r.rpm[0] * np.pi / 30.0 * r.t + r.q[:, r.dofs.index("phi_P")]
+    edges = ideal_edges(r.t, alpha, int(p["encoder_lines"]))
+    pitch = 2 * np.pi / p["encoder_lines"]
+    ias = pitch / np.diff(edges) * 30.0 / np.pi
+    assert got.shape == (len(edges) - 1, 2)  # the first edge opens the first interval
+    np.testing.assert_allclose(got[:, 0], edges[1:], rtol=0, atol=2e-10)  # 0.1 ns timer
+    np.testing.assert_allclose(got[:, 1], ias, rtol=1e-5)
+    assert np.ptp(ias) > 1.0  # rpm: the torsional vibration is in the reference, not flat
+
+    # seeded jitter: the edges move by white noise of the set rms, reproducibly
+    jitter = 1e-7
+    noisy = p.updated({"encoder_jitter": jitter, "sensor_seed": 5})
+    a = pulses(EncoderIAS(noisy, r), result_blocks(r, 3000))
+    b = pulses(EncoderIAS(noisy, r), result_blocks(r, 217))
+    assert np.array_equal(a, b)  # however the run is cut into blocks
+    dev = a[:, 0] - edges[1:]
+    assert dev.std() == pytest.approx(jitter, rel=0.1) and abs(dev.mean()) < 0.1 * jitter
+    c = pulses(EncoderIAS(noisy.updated({"sensor_seed": 6}), r), result_blocks(r, 3000))
+    assert np.corrcoef(a[:, 0] - edges[1:], c[:, 0] - edges[1:])[0, 1] < 0.1  # other seed
+
+    # accelerometer (middle journal, no filter: rate = fs, no noise, fine ADC) against the
+    # twice-differentiated fixed-frame displacement
+    gamma = 30.0
+    quiet = p.updated({"accelerometer_rate": p["fs"], "accelerometer_noise": 0.0,
+                       "accelerometer_bits": 32, "accelerometer_range": 1e5,
+                       "accelerometer_direction": gamma,
+                       "accelerometer_crank": 0})
+    acc = feed(Accelerometer(quiet, r), result_blocks(r, 999))
+    np.testing.assert_allclose(acc[:, 0], r.t, rtol=0, atol=1e-12)
+    ref = bearing_acceleration_by_differences(r, np.radians(gamma))
+    inner = slice(2, -2)
+    scale = np.abs(ref[inner]).max()
+    assert scale > 1.0  # m/s^2
+    assert np.abs(acc[inner, 1] - ref[inner]).max() < 5e-4 * scale  # measured 7e-5
+
+    # seeded noise on top: reproducible, the set rms, and the same signal underneath
+    loud = quiet.updated({"accelerometer_noise": 0.5, "sensor_seed": 3})
+    x = feed(Accelerometer(loud, r), result_blocks(r, 3000))
+    y = feed(Accelerometer(loud, r), result_blocks(r, 217))
+    assert np.array_equal(x, y)
+    assert (x[:, 1] - acc[:, 1]).std() == pytest.approx(0.5, rel=0.05)
+
+    # the live simulator's blocks give the same streams as the batch result
     sim = Simulator(p)
-    enc, acc = EncoderIAS(p, sim.model), Accelerometer(p, sim.model)
-    blocks = [sim.advance(300) for _ in range(10)]
-    assert np.allclose(feed(enc, blocks), feed(EncoderIAS(p, r), result_blocks(r, 3000)))
-    assert np.allclose(feed(acc, blocks), feed(Accelerometer(p, r), result_blocks(r, 3000)))
+    blocks = [sim.advance(1000) for _ in range(5)]
+    np.testing.assert_allclose(pulses(EncoderIAS(p, sim.model), blocks), got, rtol=1e-9)
+    np.testing.assert_allclose(feed(Accelerometer(quiet, sim.model), blocks), acc,
+                               rtol=1e-9, atol=1e-9 * scale)
 
 
 def test_accelerometer_sees_a_rotating_static_deflection_at_order_one():
