@@ -4,6 +4,7 @@
 #   make lint   ruff check .
 #   make bench  run every bench/*.py with the venv python
 #   make docs   regenerate the README parameter tables
+#   make mutate the mutation check: curated bugs (tools/mutations.yaml) must fail tests
 #   make clean  remove the venv and build/test caches
 
 PYTHON ?= python3
@@ -19,7 +20,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 # as on a colcon install: get_package_share_directory("crank_sim") -> .venv/share/crank_sim.
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 
-.PHONY: all setup run test lint bench docs clean
+.PHONY: all setup run test lint bench docs mutate clean
 .DEFAULT_GOAL := test
 
 all: test
@@ -59,6 +60,11 @@ lint: $(STAMP)
 docs: $(STAMP)
 	$(VPY) tools/update_readme.py
 	$(VPY) tools/make_layouts.py
+
+# Each mutation in tools/mutations.yaml applied in a scratch copy; fails if one survives
+# or no longer applies (then update the entry to the new code).
+mutate: $(STAMP)
+	$(VPY) tools/mutate.py $(MUTATE_ARGS)
 
 bench: $(STAMP)
 	@set -e; found=0; for f in bench/*.py; do \

@@ -272,8 +272,9 @@ def test_compression_option(compression: str, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("how", ["size", "duration"])
 def test_split_by_size_or_duration(how: str, tmp_path: Path) -> None:
-    opts = (StorageOptions(max_file_size=400_000) if how == "size"
-            else StorageOptions(max_file_duration=0.5))
+    # small chunks: each file is committed in several flushes, not once at its end
+    opts = (StorageOptions(max_file_size=400_000, chunk_size=64 * 1024) if how == "size"
+            else StorageOptions(max_file_duration=0.5, chunk_size=64 * 1024))
     r = fake_result(2.0)
     bag = write_result_bag(r, tmp_path / "s", options=opts)
     info = read_metadata(bag)

@@ -75,6 +75,23 @@ def test_resampler_constant_speed_exact_angles():
     np.testing.assert_allclose(val, np.sin(2 * np.pi * 3 * rev), atol=2e-3)  # linear interp
 
 
+def test_resampler_linear_ramp_exact_angles():
+    """Under a linear speed ramp the crank angle is quadratic in time; the grid times must
+    be its exact inverse (to the linear interpolation inside one sample, ~2e-9 s)."""
+    rs = AngleResampler(64)
+    r0, a = 1000.0, 5000.0  # rpm, rpm/s
+    out = []
+    for b in range(50):
+        t = (b * 200 + np.arange(200)) / FS
+        out.append(rs.resample(t, t[:, None], r0 + a * t))
+    rev = np.concatenate([o[0] for o in out])
+    times = np.concatenate([o[2] for o in out])
+    exact = (-r0 + np.sqrt(r0 * r0 + 2.0 * a * 60.0 * rev)) / a  # rev = (r0 t + a t^2 / 2) / 60
+    assert rev[-1] > 10  # revolutions covered
+    np.testing.assert_allclose(times, exact, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(np.concatenate([o[1] for o in out])[:, 0], times, atol=1e-12)
+
+
 def test_half_orders_are_bins_and_read_true_amplitude():
     speed = SpeedTrack()
     an = StreamAnalyzer(("t", "x"), speed)

@@ -1,0 +1,137 @@
+# Curated mutations for `make mutate` (tools/mutate.py): plausible one-line bugs that the
+# named tests must catch. Each `old` must occur exactly once in `file`; when the code
+# changes, `make mutate` says which entry no longer applies: update it to the new code
+# (keep the bug's intent), never delete an entry just because it is inconvenient.
+# `tests`: pytest arguments (files or node ids) run with -x inside a scratch copy.
+
+# --- the four survivors and two near-misses of issue 15 ----------------------------------
+- id: spectrum-nyquist-psd-factor
+  file: crank_sim/spectrum.py
+  old: "            psd[-1] *= 2.0"
+  new: "            psd[-1] *= 1.0"
+  tests: [test/test_spectrum_energy.py]
+  why: "issue 15 survivor - the Nyquist bin of the one-sided PSD loses its factor 2"
+
+- id: bag-qos-liveliness-key
+  file: crank_sim/bag/metadata.py
+  old: '        "liveliness": "automatic",'
+  new: '        "livelines": "automatic",'
+  tests: [test/test_bag_qos.py]
+  why: "issue 15 survivor - misspelt QoS key; rosbags silently falls back to UNKNOWN"
+
+- id: node-index-after-skip
+  file: crank_sim/nodes/simulator_node.py
+  old: "self.sim.index = self.pacer.next_index - 1"
+  new: "self.sim.index = self.pacer.next_index"
+  tests: [test/test_simulator_stall.py]
+  why: "issue 15 survivor - after a skip the stream is one sample off the pacer"
+
+- id: param-I_kP-negative
+  file: crank_sim/parameters.py
+  old: '_p("I_kP", 6.0e-3, "kg m^2", 1e-6, 10.0,'
+  new: '_p("I_kP", 6.0e-3, "kg m^2", -10.0, 10.0,'
+  tests: [test/test_parameters.py]
+  why: "issue 15 near-miss - a negative inertia admitted by the parameter table"
+
+# --- spectra and orders --------------------------------------------------------------------
+- id: spectrum-dc-psd-factor
+  file: crank_sim/spectrum.py
+  old: "        psd[0] *= 2.0"
+  new: "        psd[0] *= 1.0"
+  tests: [test/test_spectrum_energy.py]
+  why: "the DC bin of the one-sided PSD treated like an interior bin"
+
+- id: spectrum-exponential-warmup
+  file: crank_sim/spectrum.py
+  old: "self._avg += (power - self._avg) / min(self.frames, self.config.averages)"
+  new: "self._avg += (power - self._avg) / self.config.averages"
+  tests: [test/test_spectrum.py]
+  why: "exponential average without the running-mean start (first frames weighted 1/N)"
+
+- id: spectrum-gap-tolerance-units
+  file: crank_sim/spectrum.py
+  old: "    tol = tolerance * period"
+  new: "    tol = tolerance"
+  tests: [test/test_spectrum.py]
+  why: "gap tolerance in periods used as seconds: gaps in t no longer restart the average"
+
+- id: orders-resampler-rectangle
+  file: crank_sim/orders.py
+  old: "steps = 0.5 * (r_all[1:] + r_all[:-1]) / 60.0 * np.diff(t_all)"
+  new: "steps = r_all[1:] / 60.0 * np.diff(t_all)"
+  tests: [test/test_orders.py]
+  why: "crank angle integrated with the rectangle rule (drifts in a run-up)"
+
+# --- real-time pacing and the node -----------------------------------------------------------
+- id: pacer-catch-up-in-samples
+  file: crank_sim/realtime.py
+  old: "limit = max(1, int(self.max_catch_up * self.fs) // self.block_samples)"
+  new: "limit = max(1, int(self.max_catch_up * self.fs))"
+  tests: [test/test_realtime.py]
+  why: "catch-up limit in samples where blocks are meant: long stalls never become gaps"
+
+- id: pacer-gap-counted-in-blocks
+  file: crank_sim/realtime.py
+  old: "            self.gap_samples += skipped"
+  new: "            self.gap_samples += skipped // self.block_samples"
+  tests: [test/test_realtime.py, test/test_simulator_stall.py]
+  why: "gap reported in blocks, diagnostics' gap_seconds then 200x too small"
+
+- id: pacer-epoch-not-whole-second
+  file: crank_sim/realtime.py
+  old: "    return (now_ns // NS) * NS"
+  new: "    return now_ns"
+  tests: [test/test_realtime.py]
+  why: "the stream epoch is documented as a whole second"
+
+# --- bags ------------------------------------------------------------------------------------
+- id: bag-qos-live-liveliness-key
+  file: crank_sim/bag/metadata.py
+  old: '        "liveliness": "automatic" if liveliness'
+  new: '        "livelines": "automatic" if liveliness'
+  tests: [test/test_bag_qos.py]
+  why: "the recorder's QoS record (from graph endpoint info) with a misspelt key"
+
+- id: bag-split-file-start-time
+  file: crank_sim/bag/writer.py
+  old: "                start = min(m.starting_time, f.pending_first)"
+  new: "                start = f.pending_first"
+  tests: [test/test_bag_writer.py::test_split_by_size_or_duration]
+  why: "a split file's metadata forgets when its first message was written"
+
+# --- parameters and faults -------------------------------------------------------------------
+- id: param-no-finite-check
+  file: crank_sim/parameters.py
+  old: "        if not math.isfinite(num) or num < self.lo or num > self.hi:"
+  new: "        if num < self.lo or num > self.hi:"
+  tests: [test/test_parameters.py]
+  why: "NaN passes every comparison, so the range check alone lets it through"
+
+- id: fault-aging-softens
+  file: crank_sim/faults.py
+  old: "v[k_key] = v[k_key] * (1.0 + AGING_STIFFNESS_GAIN * aging)"
+  new: "v[k_key] = v[k_key] * (1.0 - AGING_STIFFNESS_GAIN * aging)"
+  tests: [test/test_faults.py]
+  why: "aged rubber gets softer instead of harder"
+
+- id: fault-misfire-wrong-cylinder
+  file: crank_sim/faults.py
+  old: "        scale[cyl - 1] *= 1.0 - float(_get(p, \"misfire_severity\"))"
+  new: "        scale[2 - cyl] *= 1.0 - float(_get(p, \"misfire_severity\"))"
+  tests: [test/test_faults.py]
+  why: "the misfire lands on the other cylinder"
+
+- id: fault-crack-coupling-linear
+  file: crank_sim/faults.py
+  old: "        root = math.sqrt(1.0 - loss)"
+  new: "        root = 1.0 - loss"
+  tests: [test/test_faults.py]
+  why: "crack scales the coupling like k_thth: the documented sqrt law keeps K_s definite"
+
+# --- sensors ---------------------------------------------------------------------------------
+- id: sensor-accel-coriolis-sign
+  file: crank_sim/sensors.py
+  old: "radial = an - 2.0 * w * vt - w * w * un - wd * ut"
+  new: "radial = an + 2.0 * w * vt - w * w * un - wd * ut"
+  tests: [test/test_sensors.py]
+  why: "rotating-frame acceleration with the Coriolis term's sign flipped"
