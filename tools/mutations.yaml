@@ -55,6 +55,13 @@
   tests: [test/test_spectrum.py]
   why: "gap tolerance in periods used as seconds: gaps in t no longer restart the average"
 
+- id: spectrum-peak-refine-side
+  file: crank_sim/spectrum.py
+  old: "side = np.where(right >= left, 1.0, -1.0)"
+  new: "side = np.where(right >= left, -1.0, 1.0)"
+  tests: [test/test_spectrum.py]
+  why: "peak refinement moves towards the smaller neighbour"
+
 - id: orders-resampler-rectangle
   file: crank_sim/orders.py
   old: "steps = 0.5 * (r_all[1:] + r_all[:-1]) / 60.0 * np.diff(t_all)"
@@ -135,3 +142,11 @@
   new: "radial = an + 2.0 * w * vt - w * w * un - wd * ut"
   tests: [test/test_sensors.py]
   why: "rotating-frame acceleration with the Coriolis term's sign flipped"
+
+# --- CLI ----------------------------------------------------------------
+- id: cli-user-error-exit-code
+  file: crank_sim/cli/__init__.py
+  old: "        print(f\"crank_sim: error: {exc}\", file=sys.stderr)\n        return 2"
+  new: "        print(f\"crank_sim: error: {exc}\", file=sys.stderr)\n        return 1"
+  tests: [test/test_cli.py::test_cli_errors_are_one_line_with_exit_2]
+  why: "CLI user errors must exit 2 (documented), not 1"
