@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from crank_sim.cli import main
-from crank_sim.modal import damped_modes
 from crank_sim.model import assemble
 from crank_sim.parameters import Parameters, build_parameters, load_yaml
 from crank_sim.simulation import simulate
@@ -79,18 +78,37 @@ def test_steady_state_response_matches_time_simulation():
         assert np.abs(x - x.mean()).max() == pytest.approx(ss.peak(s)[0], rel=0.01), name
 
 
+def reference_frequencies(model) -> list[float]:
+    """Natural frequencies |lambda| / 2 pi (Hz) of the oscillatory modes of M, C, K at rest,
+    by numpy's own eigen-solver on the first-order form (not crank_sim.modal)."""
+    n = model.M.shape[0]
+    minv_k = np.linalg.solve(model.M, model.K)
+    minv_c = np.linalg.solve(model.M, model.C)
+    a = np.block([[np.zeros((n, n)), np.eye(n)], [-minv_k, -minv_c]])
+    lam = np.linalg.eigvals(a)
+    scale = np.abs(lam).max()
+    osc = lam[(lam.imag > 1e-9 * scale) & (np.abs(lam) > 1e-6 * scale)]
+    return sorted(np.abs(osc) / (2 * np.pi))
+
+
 def test_campbell_crossings_are_order_lines_meeting_modal_frequencies(tmp_path):
     p = Parameters()
     orders = tuple(np.arange(1, 25) / 2.0)
-    data = campbell(p, (750.0, 6500.0), orders)
-    model = assemble(p)
-    freqs = [m.frequency_hz for m in damped_modes(model)]
-    expected = {(k, round(f, 6)) for k in orders for f in freqs if 750 <= 60 * f / k <= 6500}
-    assert {(c.order, round(c.f_hz, 6)) for c in data.crossings} == expected
+    lo, hi = 750.0, 6500.0
+    data = campbell(p, (lo, hi), orders)
+    freqs = reference_frequencies(assemble(p))
+    # every crossing the reference predicts, and nothing else (rpm within 1e-9)
+    expected = sorted((60.0 * f / k, k) for k in orders for f in freqs
+                      if lo <= 60.0 * f / k <= hi)
+    got = sorted((c.rpm, c.order) for c in data.crossings)
+    assert len(got) == len(expected) > 10
+    for (rpm, k), (rpm_ref, k_ref) in zip(got, expected, strict=True):
+        assert k == k_ref and rpm == pytest.approx(rpm_ref, rel=1e-9)
     for c in data.crossings:
         assert c.order * c.rpm / 60.0 == pytest.approx(c.f_hz, rel=1e-12)
-        assert freqs[c.mode - 1] == c.f_hz
-        assert c.excitation == ("torque" if c.order.is_integer() else "pin forces")
+        assert c.f_hz == pytest.approx(freqs[c.mode - 1], rel=1e-9)  # mode numbers by frequency
+        # the 360 deg twin: integer orders reach the summed torque, half orders only pins
+        assert c.excitation == ("torque" if float(c.order).is_integer() else "pin forces")
     assert plot_campbell(data, tmp_path / "c.png").stat().st_size > 1000
 
 

@@ -150,3 +150,11 @@
   new: "        print(f\"crank_sim: error: {exc}\", file=sys.stderr)\n        return 1"
   tests: [test/test_cli.py::test_cli_errors_are_one_line_with_exit_2]
   why: "CLI user errors must exit 2 (documented), not 1"
+
+# --- modal analysis --------------------------------------------------------------------------
+- id: modal-damped-for-undamped-frequency
+  file: crank_sim/modal.py
+  old: "        modes.append(Mode(w / (2 * np.pi), abs(li.imag) / (2 * np.pi),"
+  new: "        modes.append(Mode(abs(li.imag) / (2 * np.pi), abs(li.imag) / (2 * np.pi),"
+  tests: [test/test_studies.py::test_campbell_crossings_are_order_lines_meeting_modal_frequencies]
+  why: "natural frequency reported as the damped one (Im lambda instead of |lambda|)"
