@@ -146,8 +146,8 @@
 # --- CLI ----------------------------------------------------------------
 - id: cli-user-error-exit-code
   file: crank_sim/cli/__init__.py
-  old: "        print(f\"crank_sim: error: {exc}\", file=sys.stderr)\n        return 2"
-  new: "        print(f\"crank_sim: error: {exc}\", file=sys.stderr)\n        return 1"
+  old: "        return getattr(exc, \"code\", 2)"
+  new: "        return getattr(exc, \"code\", 1)"
   tests: [test/test_cli.py::test_cli_errors_are_one_line_with_exit_2]
   why: "CLI user errors must exit 2 (documented), not 1"
 
