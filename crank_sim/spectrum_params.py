@@ -27,6 +27,12 @@ def _p(name, default, unit, lo, hi, description) -> ParamSpec:
     return ParamSpec(name, default, unit, description, lo, hi, group="spectrum")
 
 
+def _orders(text: str) -> str:
+    from crank_sim.signal.kpis import parse_orders
+
+    return ",".join(f"{v:g}" for v in parse_orders(text))
+
+
 def _c(name, default, choices, description) -> ParamSpec:
     return ParamSpec(name, default, "", description, choices=tuple(choices), group="spectrum")
 
@@ -71,6 +77,15 @@ SPECTRUM_PARAMETERS: tuple[ParamSpec, ...] = (
        "(sensor-data style; DDS may drop blocks, each drop restarts averaging)"),
     _p("input_depth", 100, "blocks", 1, 10000,
        "subscription queue depth (KEEP_LAST); 100 = 1 s of blocks, rides out a long FFT"),
+    # --- condition-monitoring KPIs (crank_sim/signal/kpis.py; topic condition/kpis) ---
+    _c("kpi_machine_class", "II", ("I", "II", "III", "IV"),
+       "ISO 10816-1 machine class for the bearing velocity zone (II: 15-75 kW)"),
+    _p("kpi_window", 1.0, "s", 0.2, 60.0,
+       "stream time over which the bearing velocity RMS and ring twist are taken"),
+    ParamSpec("kpi_orders", "1,2,3,4,5,6,7,8", "",
+              "engine orders whose torsional amplitude (damper, flywheel) is reported",
+              group="spectrum", validator=_orders,
+              allowed="1-32 positive numbers, comma-separated"),
 )
 
 SPECTRUM_SPECS: dict[str, ParamSpec] = {p.name: p for p in SPECTRUM_PARAMETERS}

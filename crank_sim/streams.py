@@ -50,6 +50,8 @@ TOPIC_ACCELEROMETER = "sensors/accelerometer"
 #: at ``monitor_rate``; see :func:`joint_state_fields`).
 TOPIC_JOINT_STATES = "joint_states"
 TOPIC_WHEEL_EDGES = "sensors/wheel_edges"
+#: Condition-monitoring KPIs (spectrum node, std_msgs/String JSON, schema crank_sim.kpis/1).
+TOPIC_KPIS = "condition/kpis"
 #: Absolute topics (not namespaced).
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_CLOCK = "/clock"
@@ -126,6 +128,7 @@ PUBLISHED_TYPES = {
     TOPIC_ORDERS_ANGULAR: TYPE_FLOAT64_MULTI_ARRAY,
     TOPIC_ORDERS_TRANSVERSE: TYPE_FLOAT64_MULTI_ARRAY,
     TOPIC_PEAKS: TYPE_STRING,
+    TOPIC_KPIS: TYPE_STRING,
     **dict.fromkeys(SENSOR_COLUMNS, TYPE_FLOAT64_MULTI_ARRAY),  # sensor streams, when enabled
     TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTIC_ARRAY,
     TOPIC_CLOCK: TYPE_CLOCK,

@@ -71,6 +71,7 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 
 from crank_sim.nodes.channel_views import ChannelViews
 from crank_sim.nodes.executors import node_main
+from crank_sim.nodes.kpi_output import KpiOutput
 from crank_sim.nodes.messages import STREAM_QOS, block_to_msg, msg_to_block
 from crank_sim.nodes.params import coerce_types, declare_spec, warn_unknown_overrides
 from crank_sim.orders import SpeedTrack, StreamAnalyzer
@@ -106,7 +107,8 @@ STREAMS: dict[str, tuple[str, str, str]] = {
 }
 #: Keys whose change only needs a new timer or speed setting, not new analyzers.
 _LIGHT_KEYS = {"publish_rate", "n_peaks", "scaling", "fallback_rpm", "speed_timeout",
-               "channel_topics", "max_memory_mb", "input_qos", "input_depth"}
+               "channel_topics", "max_memory_mb", "input_qos", "input_depth",
+               "kpi_machine_class", "kpi_window", "kpi_orders"}
 #: Keys whose change re-creates the input subscriptions.
 _INPUT_KEYS = {"input_qos", "input_depth"}
 DIAGNOSTICS_PERIOD_S = 1.0
@@ -187,6 +189,7 @@ class SpectrumNode(Node):
             )
         self._pub_peaks = self.create_publisher(String, TOPIC_PEAKS, STREAM_QOS)
         self._views = ChannelViews(self)  # per-channel, channel-major copies for viewers
+        self.kpis = KpiOutput(self)  # condition/kpis and /diagnostics
         self._timer = self.create_timer(1.0 / self._values["publish_rate"], self._publish)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -324,6 +327,7 @@ class SpectrumNode(Node):
             names, self._retype = list(self._retype), set()
             coerce_types(self, SPECTRUM_SPECS, names)
         self.flush()
+        self.kpis.publish(self.analyzers.get("angular"))
         scaling = self._values["scaling"]
         streams = {}
         for key, analyzer in self.analyzers.items():
