@@ -349,18 +349,16 @@ def test_enospc_midway_keeps_what_was_written(tmp_path: Path) -> None:
     with pytest.raises(BagWriteError, match="No space left on device") as err:
         write_result_bag(fake_result(2.0), bag, options=opts,
                          opener=lambda p: FullDisk(p, 600_000))
-    assert "recover" in str(err.value)
+    assert "recover" not in str(err.value)  # finished at the last flush: nothing to recover
     durable = read_metadata(bag)["message_count"]
     assert durable > 0
-    # The file on disk is readable up to the failure with a non-seeking reader.
+    # The file ends where its last complete flush ended, with a summary and footer.
     with open(bag / "full_0.mcap", "rb") as fh:
-        n = 0
-        with pytest.raises(Exception):  # noqa: B017 - the torn tail
-            for _ in NonSeekingReader(fh).iter_messages(log_time_order=False):
-                n += 1
+        n = sum(1 for _ in NonSeekingReader(fh, validate_crcs=True).iter_messages(
+            log_time_order=False))
     assert n == durable
     rep = recover_bag(bag)
-    assert rep.message_count == durable
+    assert rep.message_count == durable and rep.recovered == 0
     got = read_all_rosbags(bag)
     assert sum(len(v) for v in got.values()) == durable
     check_stream(got[ANG], streams.angular_columns(DOFS), 20000.0, 200 * len(got[ANG]))

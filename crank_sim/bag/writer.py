@@ -15,19 +15,42 @@ rewritten at most every ``metadata_period`` seconds on a flush, and on close;
 between rewrites it describes what is durable on disk. A killed writer leaves
 files without summary; ``crank_sim bag recover`` rebuilds them.
 
+Write errors (disk full): the first failed write stops the writer. The current
+file is cut back to the end of its last complete flush (which frees the torn
+bytes) and finished there with a summary of exactly the flushed chunks, and
+``metadata.yaml`` is rewritten, so the bag is readable without ``recover``; the
+:class:`BagWriteError` says how many messages are in the bag. Only if even the
+summary (a few kB) cannot be written is the file left for ``bag recover``.
+
 Not thread-safe: call it from one thread (the recorder's executor thread).
 """
 
 from __future__ import annotations
 
 import os
+import struct
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
 from mcap import __version__ as _mcap_version
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Channel,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.writer import CompressionType, Writer
 
 from crank_sim import __version__
@@ -118,6 +141,12 @@ class _File:
     first_log: int = -1  # of all written messages (for duration split)
     pending_first: int = -1
     pending_last: int = -1
+    #: End of the last complete flush: what a finished file may keep after a write error.
+    durable_offset: int = 0
+    pending_counts: dict[int, int] = field(default_factory=dict)
+    durable_counts: dict[int, int] = field(default_factory=dict)
+    schema_records: list[Schema] = field(default_factory=list)
+    channel_records: list[Channel] = field(default_factory=list)
 
 
 def _default_opener(path: Path) -> IO[bytes]:
@@ -280,6 +309,7 @@ class BagWriter:
         self._guard(lambda: f.writer.add_message(
             t.channel_id, log_time, payload, pub, int(sequence) & 0xFFFFFFFF))
         t.written += 1
+        f.pending_counts[t.channel_id] = f.pending_counts.get(t.channel_id, 0) + 1
         if f.first_log < 0:
             f.first_log = log_time
         if f.pending_first < 0 or log_time < f.pending_first:
@@ -313,6 +343,7 @@ class BagWriter:
                 f.writer.flush()
                 if self.options.fsync:
                     os.fsync(f.stream.fileno())
+                f.durable_offset = f.stream.tell()
 
             self._guard(do_flush)
             self._commit_pending(f)
@@ -337,9 +368,7 @@ class BagWriter:
             self._file = None
             self._write_metadata(force=True)
         except OSError as exc:
-            self._error = self._make_error(exc)
-            self._abandon()
-            raise self._error from exc
+            raise self._fail(exc) from exc
 
     def __enter__(self) -> BagWriter:
         return self
@@ -393,7 +422,12 @@ class BagWriter:
         self._file = f
         if not self.single_file:
             self._files.append(f.meta)
-        self._guard(lambda: writer.start(profile=PROFILE, library=LIBRARY))
+        def start() -> None:
+            writer.start(profile=PROFILE, library=LIBRARY)
+            stream.flush()
+            f.durable_offset = stream.tell()
+
+        self._guard(start)
         for topic in self._topics.values():
             self._guard(lambda t=topic: self._register(f, t))
 
@@ -402,19 +436,23 @@ class BagWriter:
         sid = f.schema_ids.get(type_name)
         if sid is None:
             encoding = schemas.SCHEMA_ENCODING if topic.definition else ""
-            sid = f.writer.register_schema(
-                name=type_name, encoding=encoding, data=topic.definition.encode("utf-8")
-            )
+            data = topic.definition.encode("utf-8")
+            sid = f.writer.register_schema(name=type_name, encoding=encoding, data=data)
             f.schema_ids[type_name] = sid
+            f.schema_records.append(Schema(id=sid, name=type_name, encoding=encoding, data=data))
+        metadata = {
+            "offered_qos_profiles": qos_to_yaml(topic.meta.offered_qos_profiles),
+            "topic_type_hash": topic.meta.type_description_hash,
+        }
         topic.channel_id = f.writer.register_channel(
             topic=topic.meta.name,
             message_encoding=topic.meta.serialization_format,
             schema_id=sid,
-            metadata={
-                "offered_qos_profiles": qos_to_yaml(topic.meta.offered_qos_profiles),
-                "topic_type_hash": topic.meta.type_description_hash,
-            },
+            metadata=metadata,
         )
+        f.channel_records.append(Channel(
+            id=topic.channel_id, topic=topic.meta.name, schema_id=sid,
+            message_encoding=topic.meta.serialization_format, metadata=metadata))
 
     def _should_split(self, log_time: int, size: int) -> bool:
         f = self._file
@@ -435,7 +473,11 @@ class BagWriter:
         f = self._file
         assert f is not None
         if self._pending_bytes:
-            self._guard(f.writer.flush)
+            def do_flush() -> None:
+                f.writer.flush()
+                f.durable_offset = f.stream.tell()
+
+            self._guard(do_flush)
             self._commit_pending(f)
         self._guard(lambda: self._finish_file(f))
         self._file = None
@@ -444,14 +486,15 @@ class BagWriter:
         except BagWriteError:
             raise
         except BagError as exc:  # e.g. the next file cannot be created
-            self._error = BagWriteError(f"{exc}; the finished files stay readable")
-            self._abandon()
-            raise self._error from exc
+            raise self._fail(exc) from exc
         self._write_metadata(force=True)
 
     def _commit_pending(self, f: _File) -> None:
         for t in self._topics.values():
             t.durable = t.written
+        for cid, n in f.pending_counts.items():
+            f.durable_counts[cid] = f.durable_counts.get(cid, 0) + n
+        f.pending_counts = {}
         m = f.meta
         assert m is not None
         if self._pending_n:
@@ -469,6 +512,7 @@ class BagWriter:
     def _finish_file(self, f: _File) -> None:
         if self._pending_bytes:
             f.writer.flush()
+            f.durable_offset = f.stream.tell()
             self._commit_pending(f)
         f.writer.add_metadata("rosbag2", {"serialized_metadata": serialize_metadata(
             self._metadata())})
@@ -504,36 +548,126 @@ class BagWriter:
         if self._closed:
             raise BagError(f"bag {self.path} is closed")
 
-    def _make_error(self, exc: BaseException) -> BagWriteError:
+    def _fail(self, exc: BaseException) -> BagWriteError:
+        """Stop at the first write error: finish what is on disk, return the error to raise."""
+        if self._error is not None:
+            return self._error
         where = self._file.path if self._file is not None else self.path
-        hint = "" if self.single_file else f"; run 'crank_sim bag recover {self.path}'"
-        return BagWriteError(
-            f"writing {where} failed: {_reason(exc)}; the {self.durable_count} messages "
-            f"flushed before the failure stay on disk{hint}"
+        self._error = BagWriteError(f"writing {where} failed: {_reason(exc)}")  # while finishing
+        outcome = self._abandon()
+        n = self.durable_count
+        self._error = BagWriteError(
+            f"writing {where} failed: {_reason(exc)}; recording stopped; {n} messages are in "
+            f"the bag {self.path}{outcome}"
         )
+        return self._error
 
     def _guard(self, fn: Callable[[], object]) -> None:
         try:
             fn()
         except OSError as exc:
-            self._error = self._make_error(exc)
-            self._abandon()
-            raise self._error from exc
+            raise self._fail(exc) from exc
 
-    def _abandon(self) -> None:
-        """After an error: best-effort metadata.yaml of the durable part, close the file."""
+    def _abandon(self) -> str:
+        """After an error: finish the current file at its last flush, write metadata.yaml.
+
+        Returns "" when the bag is finished and consistent, else the remedy to append
+        to the error message.
+        """
         self._closed = True
         f, self._file = self._file, None
+        problems = []
+        if f is not None:
+            try:
+                f.stream.close()  # may flush more torn bytes: they are cut off below
+            except (OSError, ValueError):
+                pass
+            try:
+                self._finish_at_durable(f)
+            except (OSError, ValueError, AttributeError) as exc:
+                problems.append(f"{f.path.name} could not be finished ({_reason(exc)})")
         if not self.single_file:
             try:
                 write_metadata(self.path, self._metadata())
-            except OSError:
-                pass
-        if f is not None:
+            except OSError as exc:
+                problems.append(f"metadata.yaml could not be updated ({_reason(exc)})")
+        if problems:
+            return (f"; {', '.join(problems)}: once there is space, run 'crank_sim bag "
+                    f"recover {self.path}'")
+        return " (finished, readable)"
+
+    def _finish_at_durable(self, f: _File) -> None:
+        """Cut ``f`` back to its last complete flush and append a summary of what is there.
+
+        The summary lists the flushed chunks (from the mcap writer's chunk index), the
+        schemas and channels registered, and statistics of the flushed messages, so
+        readers need no recovery. Raises OSError if the tail cannot be written.
+        """
+        offset = f.durable_offset
+        indexes: list[ChunkIndex] = [
+            ci for ci in f.writer._Writer__chunk_indices  # noqa: SLF001 - mcap keeps no API
+            if ci.chunk_start_offset + ci.chunk_length + ci.message_index_length <= offset
+        ]
+        head = RecordBuilder()
+        if offset < len(b"\x89MCAP0\r\n") + 9:  # not even the header is durable
+            offset = 0
+            indexes = []
+            f.durable_counts = {}
+            head.write(b"\x89MCAP0\r\n")
+            Header(profile=PROFILE, library=LIBRARY).write(head)
+        prefix = head.end()
+        record = RecordBuilder()
+        Metadata(name="rosbag2", metadata={"serialized_metadata": serialize_metadata(
+            self._metadata())}).write(record)
+        md = record.end()
+        md_index = MetadataIndex(offset=offset + len(prefix), length=len(md), name="rosbag2")
+        DataEnd(data_section_crc=0).write(record)
+        data_end = record.end()
+        summary_start = offset + len(prefix) + len(md) + len(data_end)
+        m = f.meta
+        counts = {c.id: f.durable_counts.get(c.id, 0) for c in f.channel_records}
+        n = sum(counts.values())
+        start = m.starting_time if m is not None and n else 0
+        end = m.starting_time + m.duration if m is not None and n else 0
+        stats = Statistics(
+            message_count=n, schema_count=len(f.schema_records),
+            channel_count=len(f.channel_records), attachment_count=0, metadata_count=1,
+            chunk_count=len(indexes), message_start_time=start, message_end_time=end,
+            channel_message_counts=counts)
+        summary = RecordBuilder()
+        offsets = []
+        groups = ((Opcode.SCHEMA, f.schema_records), (Opcode.CHANNEL, f.channel_records),
+                  (Opcode.STATISTICS, [stats]), (Opcode.CHUNK_INDEX, indexes),
+                  (Opcode.METADATA_INDEX, [md_index]))
+        for opcode, records in groups:
+            first = summary.count
+            for r in records:
+                r.write(summary)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + first,
+                                         group_length=summary.count - first))
+        offsets_start = summary_start + summary.count
+        for o in offsets:
+            o.write(summary)
+        summary_data = summary.end()
+        crc = zlib.crc32(summary_data)
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, offsets_start),
+                         crc)
+        Footer(summary_start=summary_start, summary_offset_start=offsets_start,
+               summary_crc=crc).write(record)
+        tail = prefix + md + data_end + summary_data + record.end() + b"\x89MCAP0\r\n"
+        with open(f.path, "r+b") as fh:
+            fh.truncate(offset)
+            fh.seek(offset)
             try:
-                f.stream.close()
-            except (OSError, ValueError):
-                pass
+                fh.write(tail)
+                fh.flush()
+                if self.options.fsync:
+                    os.fsync(fh.fileno())
+            except OSError:
+                fh.truncate(offset)  # at least no torn tail: recover reads it all
+                raise
+        if m is not None and n == 0:
+            m.starting_time = m.duration = m.message_count = 0
 
 
 def metadata_path(bag_dir: str | os.PathLike[str]) -> Path:

@@ -132,6 +132,8 @@ def _run(args: argparse.Namespace, params, stop) -> int:
         status = {"next": start}
 
         def show_status() -> None:
+            if recorder is not None and recorder.failure is not None and not stop:
+                stop.request()  # disk full ...: the bag is finished, the run ends (exit 1)
             now = time.monotonic()
             if now >= status["next"]:
                 line = _status_line(sim, now - start)
@@ -140,7 +142,7 @@ def _run(args: argparse.Namespace, params, stop) -> int:
 
         session.spin(executor, duration=args.duration, on_idle=show_status)
         sim.stop()
-        if recorder is not None:  # let the last published blocks reach the bag
+        if recorder is not None and recorder.failure is None:  # last blocks reach the bag
             session.spin(executor, duration=DRAIN_S, until_signals=stop.count + 1)
     finally:
         try:
@@ -150,6 +152,8 @@ def _run(args: argparse.Namespace, params, stop) -> int:
                 print()
             if sim is not None:
                 how = {None: ""}.get(stop.signum, f" (stopped by {_signal_name(stop.signum)})")
+                if recorder is not None and recorder.failure is not None:
+                    how = " (stopped: recording failed)"
                 print(f"crank_sim run: {sim.published_blocks} blocks "
                       f"({sim.published_blocks * sim.block_samples / sim.fs:.2f} s of samples), "
                       f"{sim.pacer.deadline_misses} deadline misses, {sim.pacer.gaps} gaps"
@@ -161,6 +165,8 @@ def _run(args: argparse.Namespace, params, stop) -> int:
                 node.destroy_node()
         finally:
             session.__exit__(None, None, None)
+    if recorder is not None and recorder.failure is not None:
+        raise CliError(f"--record '{args.record}': {recorder.failure}", code=1)
     return 0
 
 

@@ -254,7 +254,12 @@ def node_main(name: str, make_node, args: list[str] | None = None, kind: str | N
                 return 2
             executor = make_executor(context=session.context, kind=kind)
             executor.add_node(node)
-            session.spin(executor)
+
+            def failed() -> None:  # a node that cannot go on (the recorder's disk is full)
+                if getattr(node, "failure", None) is not None and not session.stop:
+                    session.stop.request()
+
+            session.spin(executor, on_idle=failed)
         except user_errors as exc:
             print(f"{name}: error: {exc}", file=sys.stderr)
             return 2
@@ -269,4 +274,8 @@ def node_main(name: str, make_node, args: list[str] | None = None, kind: str | N
                     node.destroy_node()
             finally:
                 session.__exit__(None, None, None)
+    failure = getattr(node, "failure", None)
+    if failure is not None:
+        print(f"{name}: error: {failure}", file=sys.stderr)
+        return 1
     return 0

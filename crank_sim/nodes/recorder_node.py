@@ -33,7 +33,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from crank_sim import streams
 from crank_sim.bag.metadata import qos_from_rclpy
-from crank_sim.bag.writer import BagError, BagWriter, Opener, StorageOptions
+from crank_sim.bag.writer import BagError, BagWriteError, BagWriter, Opener, StorageOptions
 from crank_sim.nodes.executors import node_main
 from crank_sim.nodes.params import warn_unknown_overrides
 
@@ -112,6 +112,9 @@ class RecorderNode(Node):
         self._last_seq: dict[tuple[str, bytes], int] = {}
         self._lost = 0  # sequence-number gaps (lost before reaching us)
         self._dropped = 0  # received but not written
+        self._accepted_lost = 0  # taken by the writer, not yet flushed when it failed
+        #: The write error that stopped the recording (one line), or None.
+        self.failure: str | None = None
         self._closed = False
         self._drain_ok = True
         self._sim_time = bool(g("use_sim_time"))
@@ -135,30 +138,39 @@ class RecorderNode(Node):
         return self._writer.message_count
 
     @property
+    def in_bag(self) -> int:
+        """Messages in the bag: all written, or after a write error those flushed before it."""
+        w = self._writer
+        return w.durable_count if w.error is not None else w.message_count
+
+    @property
     def dropped(self) -> int:
-        """Messages lost: not writable (writer failed) plus publication sequence gaps."""
-        return self._dropped + self._lost
+        """Messages lost: not in the bag (writer failed) plus publication sequence gaps."""
+        return self._dropped + self._accepted_lost + self._lost
 
     @property
     def topics(self) -> list[str]:
         return sorted(self._subs)
 
     # ------------------------------------------------------------------ lifecycle
-    def close(self) -> None:
-        """Finish the bag (idempotent). Safe after shutdown: it does not publish."""
+    def close(self) -> str:
+        """Finish the bag (idempotent) and return the closing line (also logged).
+
+        Safe after shutdown: it does not publish. The count is what a reader finds.
+        """
         if getattr(self, "_closed", True):  # closed, or the constructor never opened a bag
-            return
+            return getattr(self, "_closing", "")
         self._closed = True
         for t in self._timers:
             t.cancel()
         try:
             self._writer.close()
-        except BagError as exc:
-            self.get_logger().error(str(exc))
-        self.get_logger().info(
-            f"bag {self.bag_dir} closed: {self._writer.message_count} messages written, "
-            f"{self.dropped} dropped"
-        )
+        except BagWriteError as exc:
+            self._stop_recording(exc)
+        self._closing = (f"bag {self.bag_dir} closed: {self.in_bag} messages in the bag, "
+                         f"{self.dropped} dropped")
+        self.get_logger().info(self._closing)
+        return self._closing
 
     def destroy_node(self) -> None:
         self.close()
@@ -221,6 +233,9 @@ class RecorderNode(Node):
                     offered_qos_profiles=[qos_from_rclpy(i.qos_profile) for i in infos],
                     type_hash=type_hash if type_hash.startswith("RIHS01_") else None,
                 )
+            except BagWriteError as exc:
+                self._stop_recording(exc)
+                return
             except BagError as exc:
                 self._warn_once("writer", f"cannot record {name}: {exc}")
                 return
@@ -278,17 +293,29 @@ class RecorderNode(Node):
             return
         try:
             self._writer.write(topic, data, recv, pub, seq or 0)
+        except BagWriteError as exc:
+            self._dropped += 1
+            self._stop_recording(exc)
         except BagError as exc:
             self._dropped += 1
-            self.get_logger().error(f"recording stopped: {exc}")
+            self._warn_once(f"write:{topic}", f"not recording a message on {topic}: {exc}")
+
+    def _stop_recording(self, exc: BaseException) -> None:
+        """First write error: the writer has finished the bag; log once, record nothing more."""
+        if self.failure is not None:
+            return
+        self.failure = str(exc)
+        w = self._writer
+        self._accepted_lost = max(0, w.message_count - w.durable_count)
+        self.get_logger().error(str(exc))
 
     def _on_flush_timer(self) -> None:
         if self._closed or self._writer.error is not None:
             return
         try:
             self._writer.maybe_flush()
-        except BagError as exc:
-            self.get_logger().error(f"recording stopped: {exc}")
+        except BagWriteError as exc:
+            self._stop_recording(exc)
 
     def _publish_diagnostics(self) -> None:
         if self._closed:
@@ -306,6 +333,7 @@ class RecorderNode(Node):
             "file": str(files[-1]) if files else "",
             "topics": ",".join(self.topics),
             "written": self._writer.message_count,
+            "in_bag": self.in_bag,
             "durable": self._writer.durable_count,
             "dropped": self.dropped,
             "dropped_unwritable": self._dropped,
