@@ -188,3 +188,37 @@ def test_run_record_on_full_disk_exits_nonzero_with_one_line(tmp_path, ros_domai
     no_temp_files(tmp_path / "bag")
 
 
+
+
+@pytest.fixture
+def tiny_fs(tmp_path):
+    """A real 3 MB tmpfs (root only; skipped where mounting is not allowed)."""
+    mnt = tmp_path / "tiny"
+    mnt.mkdir()
+    if os.geteuid() != 0 or subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mnt)],
+            capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a small tmpfs here")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", str(mnt)], capture_output=True)
+
+
+def test_real_full_file_system(tiny_fs):
+    """The same on a real full disk: batch bag finished and counted, npz leaves nothing."""
+    res = subprocess.run([sys.executable, "-m", "crank_sim", "simulate", "--duration", "10",
+                          "--out", "bag"], capture_output=True, text=True, cwd=tiny_fs,
+                         timeout=300)
+    assert res.returncode == 1, res.stderr
+    assert "No space left on device" in res.stderr
+    assert written_count(res.stderr) == reader_count(tiny_fs / "bag") > 0
+    no_temp_files(tiny_fs / "bag")
+    for p in (tiny_fs / "bag").iterdir():
+        p.unlink()
+    (tiny_fs / "bag").rmdir()
+    res = subprocess.run([sys.executable, "-m", "crank_sim", "simulate", "--duration", "10",
+                          "--out", "a.npz"], capture_output=True, text=True, cwd=tiny_fs,
+                         timeout=300)
+    assert res.returncode == 1 and "No space left on device" in res.stderr, res.stderr
+    assert list(tiny_fs.iterdir()) == []

@@ -305,12 +305,12 @@ def test_failed_write_leaves_no_partial_file(tmp_path, monkeypatch, suffix, caps
 
     monkeypatch.setattr(core, "_open_output", lambda p, mode: Full(real_open(p, mode)))
     out = tmp_path / f"a{suffix}"
-    assert main(["simulate", "--duration", "0.05", "--out", str(out)]) == 2
+    assert main(["simulate", "--duration", "0.05", "--out", str(out)]) == 1
     assert "No space left on device" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
     old = tmp_path / f"old{suffix}"
     old.write_bytes(b"precious")
-    assert main(["simulate", "--duration", "0.05", "--out", str(old), "--force"]) == 2
+    assert main(["simulate", "--duration", "0.05", "--out", str(old), "--force"]) == 1
     assert old.read_bytes() == b"precious" and list(tmp_path.iterdir()) == [old]
 
 

@@ -268,7 +268,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                            "overwrite it") from None
         except OSError as exc:
             raise CliError(f"--out '{out}': cannot write ({exc.strerror or exc}); "
-                           "nothing was written") from None
+                           "nothing was written", code=1) from None
         finally:
             tmp.unlink(missing_ok=True)
     else:
