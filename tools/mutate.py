@@ -89,7 +89,9 @@ def load_mutations(path: Path) -> list[Mutation]:
             raise ListError(f"mutation '{m.id}': 'new' equals 'old'")
         if not (ROOT / m.file).is_file():
             raise ListError(f"mutation '{m.id}' no longer applies: {m.file} does not exist")
-        for t in m.tests:
+        for prev, t in zip(("",) + m.tests[:-1], m.tests):
+            if t.startswith("-") or prev in ("-k", "-m"):  # pytest options (-k EXPR)
+                continue
             test_file = t.split("::", 1)[0]
             if not (ROOT / test_file).is_file():
                 raise ListError(f"mutation '{m.id}': test file {test_file} does not exist")

@@ -2,7 +2,8 @@
 # named tests must catch. Each `old` must occur exactly once in `file`; when the code
 # changes, `make mutate` says which entry no longer applies: update it to the new code
 # (keep the bug's intent), never delete an entry just because it is inconvenient.
-# `tests`: pytest arguments (files or node ids) run with -x inside a scratch copy.
+# `tests`: pytest arguments (files, node ids, options such as -k EXPR) run with -x inside
+# a scratch copy of the checkout.
 
 # --- the four survivors and two near-misses of issue 15 ----------------------------------
 - id: spectrum-nyquist-psd-factor
