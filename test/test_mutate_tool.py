@@ -35,10 +35,13 @@ def entry(**kw) -> dict:
     return {**base, **kw}
 
 
-def test_the_repository_list_loads_and_every_entry_names_real_files(mutate):
+def test_the_repository_list_loads_and_every_entry_still_applies(mutate, capsys):
+    """Cheap half of ``make mutate``: when code under a mutation changes, this names the
+    entry of tools/mutations.yaml to update (the full check runs the tests, in CI)."""
     mutations = mutate.load_mutations(mutate.DEFAULT_LIST)
     assert 20 <= len(mutations) <= 30
     assert len({m.id for m in mutations}) == len(mutations)
+    assert mutate.main(["--check"]) == 0, capsys.readouterr().err
 
 
 def test_stale_entry_is_named_and_fails(mutate, tmp_path, capsys):

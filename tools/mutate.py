@@ -13,7 +13,7 @@ The checkout itself is never modified.
 Usage::
 
     python tools/mutate.py [--list tools/mutations.yaml] [--only ID ...] [--no-baseline]
-                           [--timeout S] [--keep]
+                           [--timeout S] [--keep] [--check]
 
 ``make mutate`` runs it with the venv's python.
 """
@@ -147,6 +147,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="seconds per pytest run; a mutation that hangs its tests counts as "
                          "killed (default 600)")
     ap.add_argument("--keep", action="store_true", help="keep the scratch copy (path printed)")
+    ap.add_argument("--check", action="store_true",
+                    help="only check that every entry still applies (no tests run)")
     args = ap.parse_args(argv)
 
     try:
@@ -167,6 +169,9 @@ def main(argv: list[str] | None = None) -> int:
             print("\n".join(stale), file=sys.stderr)
             print(f"mutate: {len(stale)} mutation(s) no longer apply", file=sys.stderr)
             return 1
+        if args.check:
+            print(f"mutate: all {len(mutations)} mutations apply")
+            return 0
     except ListError as exc:
         print(f"mutate: {exc}", file=sys.stderr)
         return 2
