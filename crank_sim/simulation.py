@@ -27,6 +27,7 @@ from crank_sim.faults import cylinder_scale as fault_cylinder_scale
 from crank_sim.integrator import DEFAULT_HOLD, BlockIntegrator
 from crank_sim.model import CrankModel, assemble
 from crank_sim.parameters import PARAMETERS, Parameters
+from crank_sim.progress import ambient as ambient_progress
 from crank_sim.streams import sample_times
 
 RPM = 2.0 * np.pi / 60.0  # rad/s per rpm
@@ -369,8 +370,9 @@ def simulate(
     Constant speed at ``params['speed_rpm']`` and load ``params['load']``, or,
     with ``sweep=(rpm0, rpm1)``, a linear speed sweep over the whole duration
     (the ramp rate limit is set to the sweep rate). ``progress(fraction)`` is
-    called after each block.
+    called after each block (default: the enclosing :func:`crank_sim.progress.task`).
     """
+    progress = progress if progress is not None else ambient_progress()
     if not duration > 0:
         raise ValueError("duration must be > 0")
     if sweep is not None:

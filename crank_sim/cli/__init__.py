@@ -69,6 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    from crank_sim import progress
+
+    progress.configure(quiet=getattr(args, "quiet", False))
     try:
         return int(args.func(args) or 0)
     except (CliError, ParameterError) as exc:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -77,20 +76,6 @@ def cmd_modes(args: argparse.Namespace) -> int:
 
 
 # --- simulate ----------------------------------------------------------------------------
-def _progress_bar(enabled: bool):
-    if not enabled:
-        return None
-
-    def show(fraction: float) -> None:
-        done = int(40 * fraction)
-        sys.stderr.write(f"\r[{'#' * done}{'.' * (40 - done)}] {100 * fraction:5.1f} %")
-        if fraction >= 1.0:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-    return show
-
-
 def _open_output(path: Path, mode: str):
     """Open a temporary output file (a hook for tests that fill the disk)."""
     return open(path, mode)  # noqa: SIM115 - closed by the caller's with
@@ -245,8 +230,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"{need / 1e9:.1f} GB of memory ({int(round(args.duration * params['fs']))} samples "
             f"held in memory), more than the limit of {limit / 1e6:.0f} MB ({how}); "
             "shorten --duration or lower --fs")
-    result = simulate(params, args.duration, sweep=sweep,
-                      progress=_progress_bar(sys.stderr.isatty() and not args.json))
+    from crank_sim import progress
+
+    with progress.task(f"simulate {args.duration:g} s", total=1.0, unit="run"):
+        result = simulate(params, args.duration, sweep=sweep)
     if kind in FILE_KINDS:
         tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp{out.suffix}")
         try:
@@ -342,6 +329,12 @@ def cmd_params(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_quiet_option(p: argparse.ArgumentParser) -> None:
+    """``--quiet``: no progress bar (bars show only on a terminal anyway)."""
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar (shown on a terminal only, on stderr)")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("params", help="list every parameter with unit, default and range",
                        description="The parameter table shared by the CLI, YAML and ROS node.")
@@ -374,4 +367,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true",
                    help="overwrite an existing .npz/.csv/.mf4/.tdms (bags are never overwritten)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
+    add_quiet_option(p)
     p.set_defaults(func=cmd_simulate)

@@ -11,7 +11,13 @@ from typing import Any
 
 import numpy as np
 
-from crank_sim.cli.core import add_model_options, parameters_from_args, parse_range
+from crank_sim import progress
+from crank_sim.cli.core import (
+    add_model_options,
+    add_quiet_option,
+    parameters_from_args,
+    parse_range,
+)
 from crank_sim.parameters import Parameters
 
 
@@ -126,7 +132,7 @@ def cmd_study_paper(args: argparse.Namespace) -> int:
         raise _error(f"--duration {args.duration:g}: allowed (0, 600] s")
     Parameters().updated({"fs": args.fs})
     out = _out_dir(args.out)
-    with _figure_options(args):
+    with _figure_options(args), progress.task("study paper", total=4, unit="case"):
         s = paper.run(params, out, rpm=rpm, sweep=sweep, load=load, duration=args.duration,
                       fs=args.fs)
     if args.json:
@@ -160,7 +166,7 @@ def cmd_study_faults(args: argparse.Namespace) -> int:
     if rpm < 300:
         raise _error(f"--rpm {rpm:g}: allowed [300, 8000] rpm for the IAS record")
     out = _out_dir(args.out)
-    with _figure_options(args):
+    with _figure_options(args), progress.task("study faults", total=2, unit="run"):
         s = faults_study.run(params, out, aging=args.aging, stiffness_loss=args.stiffness_loss,
                              misfire_cylinder=args.misfire_cylinder,
                              misfire_severity=args.misfire_severity, rpm=rpm,
@@ -244,7 +250,9 @@ def cmd_waterfall(args: argparse.Namespace) -> int:
         if not 0 < args.duration <= 600:
             raise _error(f"--duration {args.duration:g}: allowed (0, 600] s")
         p = params.updated({"fs": args.fs, "load": _check_load(args.load)})
-        data = wf.from_result(simulate(p, args.duration, sweep=sweep), names, **kw)
+        with progress.task("waterfall run-up", total=1, unit="run"):
+            result = simulate(p, args.duration, sweep=sweep)
+        data = wf.from_result(result, names, **kw)
     if data.rpm.size == 0:
         raise _error("no complete order frame: the run is too short or too slow")
     model = assemble(params)
@@ -275,7 +283,9 @@ def cmd_tune_damper(args: argparse.Namespace) -> int:
     rpm_range = _speed_range(args.rpm_range, "--rpm-range")
     out = _out_file(args.out, (".yaml", ".yml"))
     plot = _figure_file(args.plot, "--plot") if args.plot else None
-    res = tune_damper(params, args.target, rpm_range, _check_load(args.load), args.objective)
+    with progress.task("tune-damper", unit="evaluations"):
+        res = tune_damper(params, args.target, rpm_range, _check_load(args.load),
+                          args.objective)
     d = res.as_dict()
     dh = res.den_hartog
     comment = (f"crank_sim tune-damper: {res.damper} damper tuned for the {res.target} response,\n"
@@ -333,6 +343,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_model_options(q)
     q.add_argument("--json", action="store_true", help="print summary.json to stdout")
     _add_figure_args(q, directory=True)
+    add_quiet_option(q)
     q.set_defaults(func=cmd_study_paper)
 
     q = studies.add_parser(
@@ -354,6 +365,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_model_options(q)
     q.add_argument("--json", action="store_true", help="print faults.json to stdout")
     _add_figure_args(q, directory=True)
+    add_quiet_option(q)
     q.set_defaults(func=cmd_study_faults)
 
     p = sub.add_parser("campbell", help="Campbell diagram: natural frequencies vs speed",
@@ -393,6 +405,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_model_options(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     _add_figure_args(p)
+    add_quiet_option(p)
     p.set_defaults(func=cmd_waterfall)
 
     p = sub.add_parser("tune-damper", help="Den Hartog start, then numeric damper tuning",
@@ -413,5 +426,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_model_options(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     _add_figure_args(p)
+    add_quiet_option(p)
     p.set_defaults(func=cmd_tune_damper)
 

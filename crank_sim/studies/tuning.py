@@ -41,6 +41,7 @@ from scipy import linalg, optimize
 
 from crank_sim.model import CrankModel, assemble
 from crank_sim.parameters import NODE_NAME, ParameterError, Parameters
+from crank_sim.progress import tick
 from crank_sim.studies.common import pyplot, save_figure, selector
 from crank_sim.studies.response import SteadyState, order_loads, receptance, steady_state
 
@@ -191,6 +192,7 @@ class _Evaluator:
     def peaks(self, values: dict[str, float]) -> dict[str, float]:
         """Worst-case measures: twist and tangential bending (orders) or receptance (frf)."""
         self.count += 1
+        tick()  # one evaluation on the enclosing progress task, if any
         if self.objective == "frf":
             K, C = self.matrices(values)
             x = receptance(self.model, self.f, self.b, K=K, C=C)
