@@ -60,7 +60,7 @@ def _cmd(args: argparse.Namespace) -> int:
     load = None if args.load is None else SPECS["load"].check(args.load)
     _check_positive("--timeout", args.timeout)
     return _run(args, lambda ros: command(ros, args.ns, rpm, load, args.timeout, args.rpm_tol,
-                                          args.load_tol))
+                                          args.load_tol, hold=args.hold))
 
 
 def _status(args: argparse.Namespace) -> int:
@@ -137,6 +137,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="speed tolerance, rpm (default 0.5)")
     p.add_argument("--load-tol", type=float, default=0.005, metavar="L",
                    help="load tolerance (default 0.005)")
+    p.add_argument("--hold", action="store_true",
+                   help="after reaching the target keep re-sending it every 0.5 s until Ctrl-C "
+                        "(for a node with a command_timeout watchdog)")
     _common(p)
     p.set_defaults(func=_cmd)
 

@@ -28,6 +28,8 @@ from crank_sim.nodes.executors import RosSession
 OK, TIMEOUT, USAGE = 0, 1, 2
 #: Longest wait for the simulator's command subscriptions (DDS discovery), s.
 DISCOVERY_S = 10.0
+#: Re-send period of ``cmd --hold``, s (well inside any sensible command_timeout).
+HOLD_PERIOD_S = 0.5
 
 
 class ToolError(Exception):
@@ -168,12 +170,15 @@ def echo(ros: RosSession, topic: str, namespace: str, once: bool, count: int | N
 
 
 def command(ros: RosSession, namespace: str, rpm: float | None, load: float | None,
-            timeout: float, rpm_tol: float, load_tol: float, out=print) -> int:
+            timeout: float, rpm_tol: float, load_tol: float, out=print,
+            hold: bool = False) -> int:
     """Publish the commands; wait until ``speed_rpm`` / ``load`` report the targets.
 
     ``timeout`` counts from the first command sent; finding the simulator (DDS
     discovery) may take up to :data:`DISCOVERY_S` before that. Returns 0 when
-    reached, 1 on timeout (or when no simulator subscribes).
+    reached, 1 on timeout (or when no simulator subscribes). ``hold``: once
+    reached, keep re-sending every :data:`HOLD_PERIOD_S` until Ctrl-C (for a node
+    whose ``command_timeout`` watchdog wants fresh commands).
     """
     from std_msgs.msg import Float64
 
@@ -214,6 +219,10 @@ def command(ros: RosSession, namespace: str, rpm: float | None, load: float | No
         if ok:
             out(f"crank_sim cmd: reached {state} after {time.monotonic() - start:.2f} s",
                 flush=True)
+            while hold and ros.ok():
+                probe.spin_until(lambda: False, HOLD_PERIOD_S)
+                for key, pub in pubs.items():
+                    pub.publish(Float64(data=float(targets[key])))
             return OK
         if ros.ok():
             want = "  ".join(f"{k} {v:g}" for k, v in targets.items())
