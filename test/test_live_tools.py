@@ -52,14 +52,14 @@ def test_echo_block_names_the_columns(engine):
     names = [ln.split()[0] for ln in lines[2:]]
     assert names == [d for d in DOFS if d.startswith("phi")]
     res = cli(engine, "echo", "/crank/transverse_displacement", "--count", "2",
-              "--columns", "u_t1")
+              "--columns", "u_t1", "--timeout", "30")
     assert res.returncode == 0, res.stderr
     assert res.stdout.count("transverse_displacement:") == 2
     assert "u_t1" in res.stdout and "u_n1" not in res.stdout
 
 
 def test_echo_joint_states_spectra_peaks_and_diagnostics(engine):
-    res = cli(engine, "echo", "joint_states", "--once")
+    res = cli(engine, "echo", "joint_states", "--once", "--timeout", "30")
     assert res.returncode == 0, res.stderr
     assert [ln.split()[0] for ln in res.stdout.splitlines()[2:]] == list(DOFS)
     res = cli(engine, "echo", "spectrum/peaks", "--once", "--timeout", "30")
@@ -72,7 +72,8 @@ def test_echo_joint_states_spectra_peaks_and_diagnostics(engine):
 
 
 def test_echo_errors(engine):
-    res = cli(engine, "echo", "angular_displacement", "--once", "--columns", "nope")
+    res = cli(engine, "echo", "angular_displacement", "--once", "--columns", "nope",
+              "--timeout", "30")
     assert res.returncode == 2 and res.stderr.startswith("crank_sim: error: --columns nope")
     res = cli(engine, "echo", "no_such_topic", "--once", "--timeout", "1")
     assert res.returncode == 2 and "no_such_topic" in res.stderr
@@ -91,6 +92,8 @@ def test_status_is_one_line_of_live_state(engine):
 
 
 def test_cmd_waits_for_the_target_and_reports_timeouts(engine):
+    # crank_sim run spins the EventsExecutor: a command must not crash it (it did with
+    # MessageInfo callbacks, which that executor cannot serve)
     res = cli(engine, "cmd", "--rpm", "1500", "--load", "0.3", "--timeout", "30")
     assert res.returncode == 0, res.stderr
     assert "reached speed_rpm 1500" in res.stdout

@@ -125,7 +125,8 @@ def _run(args: argparse.Namespace, params, stop) -> int:
             except (BagError, OSError) as exc:
                 raise CliError(f"--record '{args.record}': {exc}") from None
             nodes.append(recorder)
-        executor = make_executor(context=ctx, kind="single" if recorder is not None else None)
+        single = recorder is not None or getattr(nodes[0], "executor_kind", None) == "single"
+        executor = make_executor(context=ctx, kind="single" if single else None)
         for node in nodes:
             executor.add_node(node)
         start = time.monotonic()

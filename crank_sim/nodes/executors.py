@@ -252,6 +252,8 @@ def node_main(name: str, make_node, args: list[str] | None = None, kind: str | N
             except rcl_error() as exc:
                 print(f"{name}: error: {node_error_text(exc)}", file=sys.stderr)
                 return 2
+            # a node may need the classic executor (simulator with command_source)
+            kind = kind or getattr(node, "executor_kind", None)
             executor = make_executor(context=session.context, kind=kind)
             executor.add_node(node)
 

@@ -125,9 +125,15 @@ class SimulatorNode(Node):
         self._make_sensors()
         self.monitor = self._make_monitor()
         self.udp = UdpOutput(params, self.sim.model.dofs, self.get_logger())
-        self._cmd_subs = {  # callbacks with MessageInfo: the publisher gid for command_source
-            key: self.create_subscription(Float64, topic, partial(self._on_command, key),
-                                          COMMAND_QOS)
+        # Callbacks with MessageInfo (the publisher gid) only when command_source needs it:
+        # Kilted's EventsExecutor fails on them ("SystemError: null argument to internal
+        # routine"), so such a node asks for the classic executor (executor_kind).
+        with_info = bool(params["command_source"])
+        self.executor_kind = "single" if with_info else None
+        self._cmd_subs = {
+            key: self.create_subscription(
+                Float64, topic, partial(self._on_command, key) if with_info
+                else partial(self._on_command_plain, key), COMMAND_QOS)
             for key, topic in (("speed_rpm", streams.TOPIC_CMD_SPEED),
                                ("load", streams.TOPIC_CMD_LOAD))}
 
@@ -376,6 +382,9 @@ class SimulatorNode(Node):
 
     def _on_command(self, key: str, msg: Float64, info: dict) -> None:
         self._command(key, msg.data, info)
+
+    def _on_command_plain(self, key: str, msg: Float64) -> None:
+        self._command(key, msg.data, None)
 
     # --- parameters --------------------------------------------------------------------
     def _validate_parameters(self, changes: list[Parameter]) -> SetParametersResult:
