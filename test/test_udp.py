@@ -195,6 +195,8 @@ def test_live_run_20khz_10s_no_lost_sample(ros_domain):
     (["--udp", "nohostport"], "udp_target"),
     (["--udp", "127.0.0.1:9", "--set", "udp_channels=phi_L,nope"], "udp_channels"),
     (["--udp", "no-such-host.invalid:9"], "cannot resolve"),
+    (["--udp", "127.0.0.1:9", "--set", "udp_max_datagram=64", "--set", "udp_dtype=float64"],
+     "udp_max_datagram"),
 ])
 def test_run_udp_user_errors_are_one_line_exit_2(args, needle):
     res = subprocess.run([sys.executable, "-m", "crank_sim", "run", "--duration", "1", *args],

@@ -42,9 +42,13 @@ def check_udp(params) -> None:
     dofs = assemble(params).dofs
     try:
         names = resolve_channels(params["udp_channels"], dofs, displacement_channels(dofs))
-        samples_per_datagram(len(names), params["udp_dtype"], params["udp_max_datagram"])
     except ValueError as exc:
         raise CliError(f"parameter 'udp_channels': {exc}") from None
+    try:
+        samples_per_datagram(len(names), params["udp_dtype"], params["udp_max_datagram"])
+    except ValueError as exc:
+        raise CliError(f"parameter 'udp_max_datagram' = {params['udp_max_datagram']}: {exc}"
+                       ) from None
     host, port = split_target(params["udp_target"])
     try:
         socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)

@@ -57,21 +57,22 @@ def hermite_roots(a0: np.ndarray, a1: np.ndarray, d0: np.ndarray, d1: np.ndarray
     not monotonic.
     """
     lo, hi = np.zeros_like(level), np.ones_like(level)
+    # power-basis coefficients of H(s) - level = c3 s^3 + c2 s^2 + c1 s + c0
+    c3 = 2 * a0 + d0 - 2 * a1 + d1
+    c2 = -3 * a0 - 2 * d0 + 3 * a1 - d1
+    c1, c0 = d0, a0 - level
     span = a1 - a0
     s = np.clip((level - a0) / np.where(span > 0, span, 1.0), 0.0, 1.0)
     for _ in range(iterations):
-        s2, s3 = s * s, s * s * s
-        f = ((2 * s3 - 3 * s2 + 1) * a0 + (s3 - 2 * s2 + s) * d0 + (-2 * s3 + 3 * s2) * a1
-             + (s3 - s2) * d1 - level)
-        df = (6 * s2 - 6 * s) * a0 + (3 * s2 - 4 * s + 1) * d0 + (6 * s - 6 * s2) * a1 \
-            + (3 * s2 - 2 * s) * d1
+        f = ((c3 * s + c2) * s + c1) * s + c0
+        df = (3 * c3 * s + 2 * c2) * s + c1
         lo = np.where(f < 0, s, lo)
-        hi = np.where(f >= 0, s, hi)
+        hi = np.where(f > 0, s, hi)
         with np.errstate(divide="ignore", invalid="ignore"):
             step = s - f / df
-        bad = ~np.isfinite(step) | (step <= lo) | (step >= hi)
+        bad = ~np.isfinite(step) | (step < lo) | (step > hi)
         new = np.where(bad, 0.5 * (lo + hi), step)
-        if np.all(np.abs(new - s) < 1e-13):
+        if np.all(np.abs(new - s) <= 1e-14):
             return new
         s = new
     return s
