@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from crank_sim import streams
+from crank_sim import progress, streams
 from crank_sim.bag.cdr import Codec, get_codec, msg_to_block
 from crank_sim.bag.reader import iter_messages, topic_types
 from crank_sim.bag.writer import BagError
@@ -64,6 +64,7 @@ def read_topic(
         columns: tuple[str, ...] | None = None
         blocks = []
         for m in iter_messages(path, [topic]):
+            progress.tick()
             try:
                 cols, block = msg_to_block(codec.decode(m.type, m.data))
             except Exception as exc:  # noqa: BLE001 - layout error or undecodable CDR
@@ -87,6 +88,7 @@ def read_topic(
     if ty in SCALAR_TYPES:
         logs, pubs, vals = [], [], []
         for m in iter_messages(path, [topic]):
+            progress.tick()
             logs.append(m.log_time)
             pubs.append(m.publish_time)
             vals.append(_decode(codec, m).data)

@@ -34,7 +34,8 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from crank_sim.bag.export import export_topic
+    from crank_sim import progress
+    from crank_sim.bag.export_topics import export_any, message_count
     from crank_sim.bag.writer import BagError
     from crank_sim.io.files import FORMATS
 
@@ -42,13 +43,18 @@ def _export(args: argparse.Namespace) -> int:
     if args.out.lower().endswith(FORMATS):
         return _export_file(args)
     if not args.topic:
-        raise CliError(f"--topic is required for --out {args.out} (.csv, .npz: one topic; "
+        raise CliError(f"--topic is required for --out {args.out} (.csv, .npz, .jsonl: one topic; "
                        f"{', '.join(FORMATS)}: all streams)")
     try:
-        res = export_topic(args.bag, args.topic, args.out, force=args.force)
+        total = message_count(args.bag, args.topic) or None
+        with progress.task(f"export {args.topic}", total=total, unit="msg"):
+            res = export_any(args.bag, args.topic, args.out, force=args.force,
+                             plotjuggler=args.plotjuggler, last=args.last)
     except BagError as exc:
         raise CliError(str(exc)) from None
-    print(f"wrote {res['rows']} rows [{','.join(res['columns'])}] to {res['out']}")
+    cols = res["columns"]
+    shown = ",".join(cols) if len(cols) <= 12 else ",".join(cols[:12]) + f",... ({len(cols)})"
+    print(f"wrote {res['rows']} rows [{shown}] to {res['out']}")
     return 0
 
 
@@ -95,13 +101,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the facts as JSON")
     p.set_defaults(func=_info)
 
-    p = sub.add_parser("export", help="one topic to CSV or NPZ columns (streams unpacked), "
-                                      "or every stream to MDF4 (.mf4) or TDMS (.tdms)")
+    p = sub.add_parser("export", help="one topic to CSV, NPZ or JSON lines (streams, spectra, "
+                                      "orders, joint states, peaks, diagnostics ...), or every "
+                                      "stream to MDF4 (.mf4) or TDMS (.tdms)")
     p.add_argument("bag", metavar="DIR", help="bag directory (or a single .mcap file)")
     p.add_argument("--topic", metavar="T", help="e.g. /crank/angular_displacement (required "
                                                  "for .csv/.npz; .mf4/.tdms: default all)")
     p.add_argument("--out", required=True, metavar="F",
-                   help="output file: .csv, .npz, .mf4 (ASAM MDF 4.10) or .tdms (NI TDMS)")
+                   help="output file: .csv, .npz, .jsonl (JSON and diagnostics topics), "
+                        ".mf4 (ASAM MDF 4.10) or .tdms (NI TDMS)")
+    p.add_argument("--plotjuggler", action="store_true",
+                   help="CSV for PlotJuggler: __time in s and one column per numeric field")
+    p.add_argument("--last", action="store_true",
+                   help="spectrum/orders topics: only the newest table")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--force", action="store_true",
                    help="overwrite an existing .csv/.npz output file")
     p.set_defaults(func=_export)
