@@ -75,8 +75,8 @@ SPECTRUM_PARAMETERS: tuple[ParamSpec, ...] = (
     _c("input_qos", "reliable", INPUT_QOS,
        "stream subscriptions: reliable (no block lost while the queue holds) or best_effort "
        "(sensor-data style; DDS may drop blocks, each drop restarts averaging)"),
-    _p("input_depth", 100, "blocks", 1, 10000,
-       "subscription queue depth (KEEP_LAST); 100 = 1 s of blocks, rides out a long FFT"),
+    _p("input_depth", 1000, "blocks", 1, 100000,
+       "subscription queue depth (KEEP_LAST); 1000 = 10 s of blocks: rides out a long FFT frame"),
     # --- condition-monitoring KPIs (crank_sim/signal/kpis.py; topic condition/kpis) ---
     _c("kpi_machine_class", "II", ("I", "II", "III", "IV"),
        "ISO 10816-1 machine class for the bearing velocity zone (II: 15-75 kW)"),

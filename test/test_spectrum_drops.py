@@ -7,9 +7,15 @@ completed.
 """
 
 import json
+import os
+import signal
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
+import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
@@ -24,6 +30,7 @@ from crank_sim.nodes.simulator_node import SimulatorNode
 from crank_sim.nodes.spectrum_node import SpectrumNode
 from crank_sim.spectrum_params import SPECTRUM_SPECS
 
+ROOT = Path(__file__).resolve().parents[1]
 FS = 20000.0
 N = 200  # samples per block
 
@@ -125,19 +132,47 @@ def test_input_qos_is_a_parameter():
         rig.close()
 
 
-def test_default_configuration_completes_frames_of_the_maximum_length():
-    """524288 points at 20 kHz (26.2 s of stream), simulator at twice real time, one process."""
-    rig = SpectrumRig(simulator={"time_scale": 2.0, "monitor_rate": 0.0},
-                      length=int(SPECTRUM_SPECS["length"].hi))
-    try:
-        def done():
-            s = rig.peaks[-1]["streams"] if rig.peaks else {}
-            return all(s.get(k, {}).get("frames", 0) >= 1 for k in ("angular", "transverse"))
+def test_default_configuration_completes_frames_of_the_maximum_length(ros_domain):
+    """`crank_sim run` in real time, spectrum `length` 524288 (26.2 s at 20 kHz), else defaults.
 
-        assert rig.spin_until(done, timeout=90)
+    Before: the 0.3-1.3 s of numpy work per 524288-point frame ran on the
+    simulator's executor, the tick fell more than max_catch_up behind (a gap),
+    and the averaging restarted before a frame completed; with best effort and
+    depth 5 blocks were dropped as well.
+    """
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain),
+               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    length = int(SPECTRUM_SPECS["length"].hi)
+    proc = subprocess.Popen([sys.executable, "-m", "crank_sim", "run", "--duration", "120",
+                             "--profile", "none", "--ros-args", "-p", f"length:={length}"],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    peaks = []
+    try:
+        node = rclpy.create_node("listener", context=ctx)
+        node.create_subscription(String, f"/crank/{streams.TOPIC_PEAKS}",
+                                 lambda m: peaks.append(json.loads(m.data)), 10)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+
+        def frames(key):
+            return peaks[-1]["streams"].get(key, {}).get("frames", 0) if peaks else 0
+
+        end = time.monotonic() + 90
+        while time.monotonic() < end and min(frames("angular"), frames("transverse")) < 1:
+            ex.spin_once(timeout_sec=0.1)
+        end = time.monotonic() + 3  # and the stream goes on without a gap after the frame
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.1)
+        assert peaks and peaks[-1]["length"] == length
         for key in ("angular", "transverse"):
-            s = rig.peaks[-1]["streams"][key]
-            assert s["restarts"] == 0 and s["dropped_blocks"] == 0, (key, s)
-            assert s["t"] >= 524288 / FS
+            s = peaks[-1]["streams"][key]
+            assert s["frames"] >= 1 and s["restarts"] == 0 and s["dropped_blocks"] == 0, (key, s)
+            assert s["t"] >= length / FS and s["df_hz"] == pytest.approx(FS / length)
     finally:
-        rig.close()
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+        rclpy.try_shutdown(context=ctx)
+    assert proc.returncode == 0 and " 0 gaps" in out, out[-2000:]

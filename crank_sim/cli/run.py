@@ -90,6 +90,7 @@ def _run(args: argparse.Namespace, params, stop) -> int:
 
     from crank_sim.cli import CliError
     from crank_sim.nodes.executors import (
+        BackgroundSpin,
         RosSession,
         create_quietly,
         first_line,
@@ -107,7 +108,7 @@ def _run(args: argparse.Namespace, params, stop) -> int:
     except Exception as exc:  # rcl refused the --ros-args (e.g. a broken params file)
         raise CliError(f"--ros-args: {first_line(exc)}") from None
     nodes: list = []
-    recorder = sim = executor = None
+    recorder = sim = executor = spectrum = None
     try:
         ctx = session.context
         try:
@@ -119,7 +120,9 @@ def _run(args: argparse.Namespace, params, stop) -> int:
         if not args.no_spectrum:
             from crank_sim.nodes.spectrum_node import SpectrumNode
 
-            nodes.append(SpectrumNode(context=ctx))
+            # its own executor and thread: long FFT frames must not delay the ticks
+            spectrum = SpectrumNode(context=ctx)
+            nodes.append(spectrum)
         if args.record:
             from crank_sim.bag import BagError
             from crank_sim.nodes.recorder_node import RecorderNode
@@ -132,7 +135,12 @@ def _run(args: argparse.Namespace, params, stop) -> int:
         single = recorder is not None or getattr(nodes[0], "executor_kind", None) == "single"
         executor = make_executor(context=ctx, kind="single" if single else None)
         for node in nodes:
-            executor.add_node(node)
+            if node is not spectrum:
+                executor.add_node(node)
+        if spectrum is not None:
+            spectrum_exec = make_executor(context=ctx)
+            spectrum_exec.add_node(spectrum)
+            spectrum = BackgroundSpin(session, spectrum_exec, "spectrum_node").start()
         start = time.monotonic()
         status = {"next": start}
 
@@ -147,6 +155,8 @@ def _run(args: argparse.Namespace, params, stop) -> int:
 
         session.spin(executor, duration=args.duration, on_idle=show_status)
         sim.stop()
+        if spectrum is not None:
+            spectrum.stop()
         if recorder is not None and recorder.failure is None:  # last blocks reach the bag
             session.spin(executor, duration=DRAIN_S, until_signals=stop.count + 1)
     finally:
@@ -164,6 +174,9 @@ def _run(args: argparse.Namespace, params, stop) -> int:
                       f"{sim.pacer.deadline_misses} deadline misses, {sim.pacer.gaps} gaps"
                       + (f"; bag: {recorder.bag_dir}" if recorder is not None else "")
                       + _udp_summary(sim) + how, flush=True)
+            if isinstance(spectrum, BackgroundSpin):
+                spectrum.stop()
+                spectrum.executor.shutdown()
             if executor is not None:
                 executor.shutdown()
             for node in nodes:

@@ -147,6 +147,44 @@ class RosSession:
                             stopped=lambda: self.stop.count >= until_signals)
 
 
+class BackgroundSpin:
+    """Spin ``executor`` in a thread of its own until :meth:`stop` or the session stops.
+
+    ``crank_sim run`` gives the spectrum node its own executor and thread: a
+    524288-point frame takes ~0.3-1.3 s of numpy work, which on the
+    simulator's executor would delay its ticks beyond ``max_catch_up`` (a gap
+    in the stream, so every frame restarts). numpy releases the GIL in its
+    large array operations and Python switches threads every 5 ms, so the
+    simulator's ticks keep their schedule.
+    """
+
+    def __init__(self, session: RosSession, executor: Executor, name: str) -> None:
+        self.session, self.executor = session, executor
+        self.error: BaseException | None = None
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def _run(self) -> None:
+        try:
+            spin_until_shutdown(self.executor, self.session.context,
+                                stopped=lambda: self._done.is_set() or bool(self.session.stop))
+        except BaseException as exc:  # reported by stop(), in the main thread
+            self.error = exc
+
+    def start(self) -> BackgroundSpin:
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """End the spin (after the running callback) and wait for the thread."""
+        self._done.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+        error, self.error = self.error, None
+        if error is not None:
+            raise error
+
+
 def spin_until_shutdown(executor: Executor, context=None, duration: float | None = None,
                         on_idle=None, stopped: Callable[[], bool] | None = None) -> None:
     """Spin until the context shuts down, ``stopped()`` is true, or ``duration`` s pass.
