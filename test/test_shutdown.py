@@ -107,9 +107,9 @@ def test_50_random_interrupts_in_process(tmp_path, ros_domain, monkeypatch, capf
     assert interrupted_ticks >= TRIES // 2  # most interrupts hit a running stream
 
 
-def _spawn(cmd, env):
-    return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+def _spawn(cmd, env, log: Path):
+    return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log.open("w"),
+                            stderr=subprocess.STDOUT, text=True)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
@@ -118,28 +118,66 @@ def test_run_and_node_mains_as_processes(tmp_path, ros_domain, sig):
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain),
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
     py = sys.executable
-    procs = {
-        "run": _spawn([py, "-m", "crank_sim", "run", "--set", "fs=2e5"], env),
-        "run --record": _spawn([py, "-m", "crank_sim", "run", "--no-spectrum", "--set",
-                                "fs=2e5", "--record", str(tmp_path / "bag")], env),
-        "simulator_node": _spawn([py, "-m", "crank_sim.nodes.simulator_node", "--ros-args",
-                                  "-p", "fs:=2e5", "-r", "__ns:=/other"], env),
-        "spectrum_node": _spawn([py, "-m", "crank_sim.nodes.spectrum_node"], env),
-        "recorder_node": _spawn([py, "-m", "crank_sim.nodes.recorder_node", "--ros-args",
-                                 "-p", f"bag_dir:={tmp_path / 'bag2'}"], env),
+    cmds = {  # command, and the output line that says it is up and working
+        "run": ([py, "-m", "crank_sim", "run", "--set", "fs=2e5"], "blocks="),
+        "run --record": ([py, "-m", "crank_sim", "run", "--no-spectrum", "--set", "fs=2e5",
+                          "--record", str(tmp_path / "bag")],
+                         "recording /crank/angular_displacement"),
+        "simulator_node": ([py, "-m", "crank_sim.nodes.simulator_node", "--ros-args",
+                            "-r", "__ns:=/other"], "simulating"),
+        "spectrum_node": ([py, "-m", "crank_sim.nodes.spectrum_node"], "publishing at"),
+        "recorder_node": ([py, "-m", "crank_sim.nodes.recorder_node", "--ros-args",
+                           "-p", f"bag_dir:={tmp_path / 'bag2'}"],
+                          "recording /crank/angular_displacement"),
     }
-    time.sleep(8.0)  # all up and streaming (imports take a few s on a busy machine)
-    for p in procs.values():
-        p.send_signal(sig)
-    results = {name: (p.wait(timeout=60), *p.communicate()) for name, p in procs.items()}
-    for name, (rc, out, err) in results.items():
-        assert rc == 0, (name, rc, err[-2000:])
+    logs = {name: tmp_path / f"{name.replace(' ', '_')}.log" for name in cmds}
+    procs = {name: _spawn(cmd, env, logs[name]) for name, (cmd, _) in cmds.items()}
+    try:
+        end = time.monotonic() + 60  # imports take a few s on a busy machine
+        while time.monotonic() < end and not all(
+                marker in logs[name].read_text() for name, (_, marker) in cmds.items()):
+            time.sleep(0.2)
+        time.sleep(1.0)
+        for p in procs.values():
+            p.send_signal(sig)
+        codes = {name: p.wait(timeout=60) for name, p in procs.items()}
+    finally:
+        for p in procs.values():
+            p.kill()
+    out = {name: log.read_text() for name, log in logs.items()}
+    for name, (_, marker) in cmds.items():
+        assert marker in out[name], (name, out[name][-2000:])
+        assert codes[name] == 0, (name, codes[name], out[name][-2000:])
         for b in BAD:
-            assert b not in out + err, (name, b, err[-2000:])
+            assert b not in out[name], (name, b, out[name][-2000:])
     for name in ("run", "run --record"):
-        assert SUMMARY.search(results[name][1]), results[name][1][-500:]
+        assert SUMMARY.search(out[name]), out[name][-500:]
     total, counts = _bag_counts(tmp_path / "bag")
     assert total == sum(counts.values()) and counts["/crank/angular_displacement"] > 0
     total, counts = _bag_counts(tmp_path / "bag2")  # the recorder node saw the run's streams
     assert total == sum(counts.values())
-    assert "closed:" in results["recorder_node"][2]  # its closing log line made it out
+    assert "closed:" in out["recorder_node"]  # its closing log line made it out
+
+
+def test_interrupt_during_start_up_imports(tmp_path, ros_domain):
+    """SIGINT while `crank_sim run` still imports its modules (~1 s after the interpreter
+    starts): the stop handler is installed first thing in main, so the run still ends with
+    its summary line, the bag finished, exit 0."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain),
+               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    delays = (0.4, 0.9, 1.6)
+    procs = [subprocess.Popen([sys.executable, "-m", "crank_sim", "run", "--no-spectrum",
+                               "--record", str(tmp_path / f"bag{k}")], cwd=ROOT, env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for k in range(len(delays))]
+    t0 = time.monotonic()
+    for p, delay in zip(procs, delays):
+        time.sleep(max(0.0, t0 + delay - time.monotonic()))
+        p.send_signal(signal.SIGINT)
+    for k, p in enumerate(procs):
+        out, _ = p.communicate(timeout=60)
+        assert p.returncode == 0, out[-2000:]
+        assert SUMMARY.search(out), out[-2000:]
+        assert not any(b in out for b in BAD), out[-2000:]
+        total, counts = _bag_counts(tmp_path / f"bag{k}")
+        assert total == sum(counts.values())

@@ -64,7 +64,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["run"]:  # an interrupt from here on is a stop request (see cli/run.py)
+        from crank_sim.nodes.stop import StopRequest
+
+        with StopRequest() as stop:
+            return _main(argv, stop)
+    return _main(argv, None)
+
+
+def _main(argv: list[str], stop) -> int:
+    try:
+        parser = build_parser()  # imports every command module: ~1 s
+    except KeyboardInterrupt:
+        return 130
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
@@ -72,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     from crank_sim import progress
 
     progress.configure(quiet=getattr(args, "quiet", False))
+    args.stop = stop
     try:
         return int(args.func(args) or 0)
     except (CliError, ParameterError) as exc:

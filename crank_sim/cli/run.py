@@ -68,7 +68,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     run alike.
     """
     from crank_sim.cli import CliError
-    from crank_sim.nodes.executors import StopRequest
+    from crank_sim.nodes.stop import StopRequest
 
     if args.duration is not None and not (0 < args.duration < math.inf):
         raise CliError(f"--duration {args.duration}: allowed (0, inf) s")
@@ -81,6 +81,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     assemble(params)  # e.g. a non-positive-definite K_s in --config: exit 2, not defaults
     if params["udp_target"]:
         check_udp(params)
+    early = getattr(args, "stop", None)  # installed by crank_sim.cli.main before its imports
+    if early is not None:
+        return _run(args, params, early)
     with StopRequest() as stop:  # from here on an interrupt never raises
         return _run(args, params, stop)
 

@@ -24,7 +24,6 @@ where ``rclpy.init`` returns None instead of a context manager.)
 from __future__ import annotations
 
 import os
-import signal
 import sys
 import threading
 import time
@@ -34,9 +33,9 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import Executor, SingleThreadedExecutor
 
+from crank_sim.nodes.stop import STOP_SIGNALS, StopRequest  # noqa: F401 - re-exported
+
 EXECUTOR_ENV = "CRANK_SIM_EXECUTOR"
-#: Signals that request an orderly stop.
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def make_executor(context=None, kind: str | None = None) -> Executor:
@@ -50,43 +49,6 @@ def make_executor(context=None, kind: str | None = None) -> Executor:
         except ImportError:  # an older rclpy
             pass
     return SingleThreadedExecutor(context=context)
-
-
-class StopRequest:
-    """SIGINT/SIGTERM handlers that record the signal instead of raising.
-
-    Use as a context manager (main thread only; elsewhere it installs nothing
-    and only :meth:`request` stops). ``signum`` is the first signal received,
-    ``count`` how many arrived (a second one may cut a drain short).
-    """
-
-    def __init__(self) -> None:
-        self.signum: int | None = None
-        self.count = 0
-        self._saved: dict[int, object] = {}
-
-    def __bool__(self) -> bool:
-        return self.signum is not None
-
-    def request(self, signum: int = signal.SIGTERM) -> None:
-        """Ask for a stop (what the signal handler does)."""
-        if self.signum is None:
-            self.signum = signum
-        self.count += 1
-
-    def _handler(self, signum, _frame) -> None:
-        self.request(signum)
-
-    def __enter__(self) -> StopRequest:
-        if threading.current_thread() is threading.main_thread():
-            for sig in STOP_SIGNALS:
-                self._saved[sig] = signal.signal(sig, self._handler)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for sig, old in self._saved.items():
-            signal.signal(sig, old)
-        self._saved.clear()
 
 
 class RosSession:
