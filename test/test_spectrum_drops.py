@@ -116,7 +116,8 @@ def test_input_qos_is_a_parameter():
     assert spec.default == "reliable" and set(spec.choices) == {"reliable", "best_effort"}
     rig = SpectrumRig(input_qos="best_effort")
     try:
-        topic = f"/crank/{streams.TOPIC_ANGULAR}"
+        # transverse: only the stream analysis subscribes it (the KPIs also take angular)
+        topic = f"/crank/{streams.TOPIC_TRANSVERSE}"
 
         def reliability():
             infos = rig.probe.get_subscriptions_info_by_topic(topic)
