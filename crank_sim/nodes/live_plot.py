@@ -15,7 +15,7 @@ from collections import deque
 from typing import Any
 
 import numpy as np
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64, Float64MultiArray
 
 from crank_sim import streams
 from crank_sim.nodes.messages import SENSOR_QOS, msg_to_block
@@ -34,7 +34,13 @@ class LiveData:
         self.window = window
         self.blocks: dict[str, deque] = {"angular": deque(), "transverse": deque()}
         self.spectra: dict[str, tuple[tuple[str, ...], np.ndarray]] = {}
+        self.state: dict[str, float] = {}  # speed_rpm, load
+        self.namespace = namespace
         node = probe.node
+        for topic in (streams.TOPIC_SPEED, streams.TOPIC_LOAD):
+            node.create_subscription(Float64, streams.resolve(topic, namespace),
+                                     lambda m, k=topic: self.state.__setitem__(k, m.data),
+                                     SENSOR_QOS)
         for key, topic in (("angular", streams.TOPIC_ANGULAR),
                            ("transverse", streams.TOPIC_TRANSVERSE)):
             node.create_subscription(Float64MultiArray, streams.resolve(topic, namespace),
@@ -80,6 +86,11 @@ class Figure:
 
     def draw(self, data: LiveData) -> None:
         ang, tr = data.stream("angular"), data.stream("transverse")
+        state = getattr(data, "state", {})
+        if streams.TOPIC_SPEED in state:
+            self.fig.suptitle(f"crank_sim live ({getattr(data, 'namespace', '')}): "
+                              f"{state[streams.TOPIC_SPEED]:.0f} rpm, load "
+                              f"{state.get(streams.TOPIC_LOAD, float('nan')):.2f}")
         scale, u = SCALE["rad"]
         if ang is not None:
             cols, a = ang
