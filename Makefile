@@ -1,16 +1,20 @@
 # crank_sim developer entry points. Needs only python3 (3.11), pip, gcc, make.
 #   make run    set up .venv, then a 10 s real-time run
-#   make test   set up .venv, then the pytest suite
+#   make test   set up .venv, then the pytest suite (ROS 2 Kilted, requirements.txt)
+#   make test-jazzy  set up .venv-jazzy, then the same suite on ROS 2 Jazzy with
+#               Ubuntu 24.04's numpy 1.26.4 / scipy 1.11.4 (requirements-jazzy.txt)
 #   make lint   ruff check .
 #   make bench  run every bench/*.py with the venv python
 #   make docs   regenerate the README parameter tables
 #   make mutate the mutation check: curated bugs (tools/mutations.yaml) must fail tests
-#   make clean  remove the venv and build/test caches
+#   make clean  remove the venvs and build/test caches
 
 PYTHON ?= python3
 VENV   := .venv
 VPY    := $(VENV)/bin/python
 STAMP  := $(VENV)/.crank_sim-installed
+VENV_JAZZY  := .venv-jazzy
+STAMP_JAZZY := $(VENV_JAZZY)/.crank_sim-installed
 
 DATA   := resource/crank_sim $(wildcard config/*.yaml config/*.json config/*.xml launch/*.launch.py)
 
@@ -18,9 +22,10 @@ DATA   := resource/crank_sim $(wildcard config/*.yaml config/*.json config/*.xml
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 # Let ament_index_python find crank_sim's share/ (config, launch) inside the venv,
 # as on a colcon install: get_package_share_directory("crank_sim") -> .venv/share/crank_sim.
-export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
+AMENT_BASE := $(AMENT_PREFIX_PATH)
+export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)$(if $(AMENT_BASE),:$(AMENT_BASE))
 
-.PHONY: all setup run test lint bench docs mutate clean
+.PHONY: all setup setup-jazzy run test test-jazzy lint bench docs mutate clean
 .DEFAULT_GOAL := test
 
 all: test
@@ -30,18 +35,30 @@ setup: $(STAMP)
 $(VPY):
 	$(PYTHON) -m venv $(VENV)
 
-# Re-installs whenever the lock, the package metadata or a data file changes;
-# otherwise a no-op. Python sources need no re-install (editable).
+$(VENV_JAZZY)/bin/python:
+	$(PYTHON) -m venv $(VENV_JAZZY)
+
+# install_venv(venv, lock): re-run whenever the lock, the package metadata or a
+# data file changes; otherwise a no-op. Python sources need no re-install (editable).
 # --no-build-isolation: build with the pinned setuptools from the lock.
-# --use-pep517: editable wheel, console scripts in .venv/bin (not setup.cfg's lib/).
-# Editable wheels skip data_files, so install_data copies them to .venv/share.
+# --use-pep517: editable wheel, console scripts in <venv>/bin (not setup.cfg's lib/).
+# Editable wheels skip data_files, so install_data copies them to <venv>/share.
+define install_venv
+	$(1)/bin/python -m pip install -q -r $(2)
+	$(1)/bin/python -m pip install -q --no-build-isolation --use-pep517 --no-deps -e .
+	rm -rf $(1)/share/crank_sim
+	PYTHONWARNINGS=ignore $(1)/bin/python setup.py -q install_data -d $(1) >/dev/null
+	$(1)/bin/python -m pip check
+	@touch $(1)/.crank_sim-installed
+endef
+
 $(STAMP): requirements.txt setup.py setup.cfg package.xml Makefile $(DATA) | $(VPY)
-	$(VPY) -m pip install -q -r requirements.txt
-	$(VPY) -m pip install -q --no-build-isolation --use-pep517 --no-deps -e .
-	rm -rf $(VENV)/share/crank_sim
-	PYTHONWARNINGS=ignore $(VPY) setup.py -q install_data -d $(VENV) >/dev/null
-	$(VPY) -m pip check
-	@touch $@
+	$(call install_venv,$(VENV),requirements.txt)
+
+$(STAMP_JAZZY): requirements-jazzy.txt setup.py setup.cfg package.xml Makefile $(DATA) | $(VENV_JAZZY)/bin/python
+	$(call install_venv,$(VENV_JAZZY),requirements-jazzy.txt)
+
+setup-jazzy: $(STAMP_JAZZY)
 
 run: $(STAMP)
 	$(VENV)/bin/crank_sim run --duration 10
@@ -50,6 +67,14 @@ run: $(STAMP)
 test: $(STAMP)
 	@rc=0; $(VPY) -m pytest -q test || rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; \
+	exit $$rc
+
+# The same suite on ROS 2 Jazzy + numpy 1.26.4 / scipy 1.11.4, with the Jazzy venv's
+# share/ (config, launch) first on AMENT_PREFIX_PATH.
+test-jazzy: export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV_JAZZY)$(if $(AMENT_BASE),:$(AMENT_BASE))
+test-jazzy: $(STAMP_JAZZY)
+	@rc=0; $(VENV_JAZZY)/bin/python -m pytest -q test || rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "make test-jazzy: pytest collected no tests" >&2; fi; \
 	exit $$rc
 
 lint: $(STAMP)
@@ -73,5 +98,5 @@ bench: $(STAMP)
 	done; [ $$found -eq 1 ] || echo "no bench/*.py scripts"
 
 clean:
-	rm -rf $(VENV) build install log *.egg-info .pytest_cache .ruff_cache
+	rm -rf $(VENV) $(VENV_JAZZY) build install log *.egg-info .pytest_cache .ruff_cache
 	find . -name __pycache__ -type d -prune -not -path './.git/*' -exec rm -rf {} +

@@ -3,7 +3,9 @@
 Core maths for the spectrum node; no rclpy. A :class:`RollingSpectrum` is fed
 blocks laid out like the streams of :mod:`crank_sim.streams` (an abscissa
 column first, ``t`` in s, then one column per channel). It keeps a ring
-buffer, transforms every complete frame once (``scipy.signal.ShortTimeFFT``,
+buffer, transforms every complete frame once (:func:`frame_spectra`: a frame
+loop on ``scipy.fft.rfft``, the same numbers as SciPy >= 1.12's ``ShortTimeFFT``
+with ``fft_mode="onesided2X", scale_to="magnitude"`` but also on SciPy 1.11;
 windows from ``scipy.signal.get_window``) and averages frame powers
 (exponentially or over the last N frames). A step in the abscissa other than
 one sample period (beyond ``gap_tolerance`` periods) restarts the averaging,
@@ -29,7 +31,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import ShortTimeFFT, get_window
+from numpy.lib.stride_tricks import sliding_window_view
+from scipy import fft as sp_fft
+from scipy.signal import get_window
 
 #: Window names offered to users, mapped to ``scipy.signal.get_window`` names.
 WINDOWS: dict[str, str] = {"hann": "hann", "flattop": "flattop", "rectangular": "boxcar"}
@@ -108,6 +112,39 @@ def split_at_gaps(
         for i, (a, b) in enumerate(zip(edges[:-1], edges[1:]))
         if b > a
     ]
+
+
+def frame_spectra(
+    x: np.ndarray, window: np.ndarray, hop: int, frames: int, remove_mean: bool
+) -> np.ndarray:
+    """Single-sided, magnitude-scaled spectra of ``frames`` frames of ``x``.
+
+    Parameters
+    ----------
+    x : ndarray, shape (C, >= len(window) + (frames - 1) * hop)
+        Channels in rows; frame ``j`` is ``x[:, j * hop : j * hop + len(window)]``.
+    window : ndarray, shape (L,)
+        Analysis window (unscaled).
+    hop : int
+        Samples between the starts of consecutive frames.
+    frames : int
+        Number of frames (>= 1).
+    remove_mean : bool
+        Subtract each frame's mean before windowing (``detrend="constant"``).
+
+    Returns
+    -------
+    ndarray, complex, shape (C, frames, L // 2 + 1)
+        ``rfft(frame * window / sum(window))`` with every bin but DC (and Nyquist for
+        even L) doubled: a sine of amplitude A at a bin centre reads ``|X| = A``.
+    """
+    n = window.size
+    seg = sliding_window_view(x[:, : n + (frames - 1) * hop], n, axis=-1)[:, ::hop][:, :frames]
+    if remove_mean:
+        seg = seg - seg.mean(axis=-1, keepdims=True)
+    spec = sp_fft.rfft(seg * (window / window.sum()), axis=-1)
+    spec[..., 1 : -1 if n % 2 == 0 else None] *= 2.0
+    return spec
 
 
 class WindowResponse:
@@ -225,18 +262,12 @@ class RollingSpectrum:
         self.on_frame = on_frame
         cfg = self.config
         self.window = make_window(cfg.window, cfg.length)
-        self._stft = ShortTimeFFT(
-            self.window, cfg.hop, self.fs, fft_mode="onesided2X", scale_to="magnitude"
-        )
-        # Frame p0 of ShortTimeFFT then covers x[0:length] exactly (no padding): its centre
-        # p0 * hop lies at x index p0 * hop + k_offset = mid (k_offset is where t = 0 sits).
-        mid = self._stft.m_num_mid
-        self._p0 = -(-mid // cfg.hop)
-        self._k_offset = mid - self._p0 * cfg.hop
         #: Frequency axis (Hz, or orders in the angle domain), length // 2 + 1 bins.
-        self.frequencies = self._stft.f
-        self.df = self._stft.delta_f
-        psd = np.full(self.frequencies.size, self._stft.fac_psd**2 / 2.0)
+        self.frequencies = sp_fft.rfftfreq(cfg.length, 1.0 / self.fs)
+        self.df = 1.0 / (cfg.length * (1.0 / self.fs))  # as ShortTimeFFT.delta_f
+        # Doubled-magnitude power -> one-sided PSD: |X|^2 sum(w)^2 / (2 fs sum(w^2)).
+        w = self.window
+        psd = np.full(self.frequencies.size, float(w.sum()) ** 2 / (2.0 * self.fs * float(w @ w)))
         psd[0] *= 2.0
         if cfg.length % 2 == 0:
             psd[-1] *= 2.0
@@ -318,17 +349,10 @@ class RollingSpectrum:
             return 0
         nf = 1 + (avail - cfg.length) // cfg.hop
         seg = self._buf[:, self._start : self._start + cfg.length + (nf - 1) * cfg.hop]
-        spec = self._stft.stft_detrend(
-            seg,
-            "constant" if cfg.remove_mean else None,
-            p0=self._p0,
-            p1=self._p0 + nf,
-            k_offset=self._k_offset,
-            axis=-1,
-        )  # (C, bins, nf)
+        spec = frame_spectra(seg, self.window, cfg.hop, nf, cfg.remove_mean)  # (C, nf, bins)
         power = spec.real**2 + spec.imag**2
         for j in range(nf):
-            p = power[:, :, j]
+            p = power[:, j, :]
             first = self._origin + (self._next_index + j * cfg.hop) / self.fs
             self.frame_span = (first, first + (cfg.length - 1) / self.fs)
             self._average(p)

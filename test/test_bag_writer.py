@@ -30,7 +30,7 @@ from crank_sim.bag.batch import write_result_bag
 from crank_sim.bag.cdr import get_codec, msg_to_block
 from crank_sim.bag.export import export_topic
 from crank_sim.bag.info import bag_info
-from crank_sim.bag.metadata import read_metadata
+from crank_sim.bag.metadata import detect_ros_distro, qos_from_yaml, read_metadata
 from crank_sim.bag.recover import recover_bag
 from crank_sim.bag.writer import BagError, BagExistsError, BagWriteError, BagWriter, StorageOptions
 from crank_sim.cli import main as cli_main
@@ -127,8 +127,10 @@ def test_batch_bag_directory_reads_with_rosbags_and_mcap(tmp_path: Path) -> None
         assert "MSG: std_msgs/MultiArrayDimension\n" in text
         for ch in summary.channels.values():
             assert ch.message_encoding == "cdr"
-            qos = yaml.safe_load(ch.metadata["offered_qos_profiles"])
-            assert qos[0]["reliability"] == "reliable"
+            raw = yaml.safe_load(ch.metadata["offered_qos_profiles"])
+            assert raw[0]["reliability"] == 1  # integer rmw enums (RELIABLE), every distro
+            assert qos_from_yaml(ch.metadata["offered_qos_profiles"])[0]["reliability"] == (
+                "reliable")
             assert ch.metadata["topic_type_hash"].startswith("RIHS01_")
         meta = list(reader.iter_metadata())
         assert [m.name for m in meta] == ["rosbag2"]
@@ -149,7 +151,7 @@ def test_batch_bag_directory_reads_with_rosbags_and_mcap(tmp_path: Path) -> None
         assert n == sum(want.values())
 
 
-def test_metadata_yaml_has_rosbag2_v9_keys(tmp_path: Path) -> None:
+def test_metadata_yaml_has_rosbag2_v8_keys(tmp_path: Path) -> None:
     r = fake_result(0.5)
     bag = write_result_bag(r, tmp_path / "b")
     doc = yaml.safe_load((bag / "metadata.yaml").read_text())
@@ -158,7 +160,7 @@ def test_metadata_yaml_has_rosbag2_v9_keys(tmp_path: Path) -> None:
                 "topics_with_message_count", "compression_format", "compression_mode",
                 "relative_file_paths", "files", "custom_data", "ros_distro"):
         assert key in info
-    assert info["version"] == 9 and info["storage_identifier"] == "mcap"
+    assert info["version"] == 8 and info["storage_identifier"] == "mcap"
     assert info["relative_file_paths"] == ["b_0.mcap"]
     assert info["starting_time"]["nanoseconds_since_epoch"] == EPOCH_NS
     assert info["duration"]["nanoseconds"] == int(round(r.t[-1] * 1e9))
@@ -169,12 +171,14 @@ def test_metadata_yaml_has_rosbag2_v9_keys(tmp_path: Path) -> None:
     for t in info["topics_with_message_count"]:
         tm = t["topic_metadata"]
         assert tm["serialization_format"] == "cdr"
-        assert isinstance(tm["offered_qos_profiles"], list)
-        assert tm["offered_qos_profiles"][0]["history"] == "keep_last"
+        assert isinstance(tm["offered_qos_profiles"], str)  # a YAML string (Humble)
+        assert yaml.safe_load(tm["offered_qos_profiles"])[0]["history"] == 1  # KEEP_LAST
+        assert qos_from_yaml(tm["offered_qos_profiles"])[0]["history"] == "keep_last"
         assert tm["type_description_hash"] == schemas.type_hash(tm["type"])
     latched = next(t for t in info["topics_with_message_count"]
                    if t["topic_metadata"]["name"] == "/crank/time_reference")
-    assert latched["topic_metadata"]["offered_qos_profiles"][0]["durability"] == "transient_local"
+    assert qos_from_yaml(latched["topic_metadata"]["offered_qos_profiles"])[0]["durability"] == (
+        "transient_local")
 
 
 def test_single_mcap_file_output(tmp_path: Path) -> None:
@@ -231,12 +235,26 @@ def test_batch_without_rclpy(tmp_path: Path) -> None:
     check_stream(got[ANG], streams.angular_columns(DOFS), 20000.0, 1000)
 
 
+def _fields(definition: str) -> list[str]:
+    """The definition without comments and blank lines (what differs between distros)."""
+    lines = (ln.split("#", 1)[0].rstrip() for ln in definition.splitlines())
+    return [ln for ln in lines if ln]
+
+
 def test_builtin_definitions_match_installed_files() -> None:
+    """Kilted's files verbatim; on another distro (Jazzy) the same fields and hashes.
+
+    Jazzy's builtin_interfaces/msg/Time.msg has a longer comment than Kilted's; the
+    type hash (RIHS01, over the fields only) is the same.
+    """
+    kilted = detect_ros_distro() == "kilted"
     for type_name, text in MSG_TEXT.items():
         path = schemas._installed_file(type_name, ".msg")
         if path is None:
             pytest.skip("ROS interface packages not installed")
-        assert path.read_text() == text, type_name
+        if kilted:
+            assert path.read_text() == text, type_name
+        assert _fields(path.read_text()) == _fields(text), type_name
         assert schemas.type_hash(type_name) == TYPE_HASH[type_name]
 
 
@@ -248,7 +266,9 @@ def test_definitions_without_installed_files(monkeypatch: pytest.MonkeyPatch) ->
     monkeypatch.setattr(schemas, "_installed_file", lambda *a: None)
     try:
         builtin = schemas.message_definition("diagnostic_msgs/msg/DiagnosticArray")
-        assert builtin == installed
+        if detect_ros_distro() == "kilted":
+            assert builtin == installed
+        assert _fields(builtin) == _fields(installed)
         assert [ln for ln in builtin.splitlines() if ln.startswith("MSG: ")] == [
             "MSG: diagnostic_msgs/DiagnosticStatus", "MSG: diagnostic_msgs/KeyValue",
             "MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]
@@ -469,8 +489,9 @@ def test_batch_qos_matches_live_profiles(tmp_path: Path) -> None:
     from crank_sim.nodes.messages import LATCHED_QOS, STREAM_QOS
 
     bag = write_result_bag(fake_result(0.1), tmp_path / "q")
-    topics = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"][0]
-              for t in read_metadata(bag)["topics_with_message_count"]}
+    topics = {t["topic_metadata"]["name"]: qos_from_yaml(tm["offered_qos_profiles"])[0]
+              for t in read_metadata(bag)["topics_with_message_count"]
+              for tm in [t["topic_metadata"]]}
     for name, live in ((ANG, STREAM_QOS), ("/crank/load", STREAM_QOS),
                        ("/crank/time_reference", LATCHED_QOS)):
         q = topics[name]

@@ -34,7 +34,7 @@ from std_msgs.msg import Float64, Float64MultiArray, Int64  # noqa: E402
 from crank_sim import streams  # noqa: E402
 from crank_sim.bag import schemas  # noqa: E402
 from crank_sim.bag.cdr import msg_to_block  # noqa: E402
-from crank_sim.bag.metadata import read_metadata  # noqa: E402
+from crank_sim.bag.metadata import qos_from_yaml, read_metadata  # noqa: E402
 from crank_sim.bag.recover import recover_bag  # noqa: E402
 from crank_sim.bag.writer import BagError, BagExistsError  # noqa: E402
 from crank_sim.nodes.messages import LATCHED_QOS, STREAM_QOS, block_to_msg  # noqa: E402
@@ -155,10 +155,10 @@ def test_live_recording_in_process(ctx: Context, tmp_path: Path) -> None:
     topics = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
     assert topics[ANG]["message_count"] == n
     ang_meta = topics[ANG]["topic_metadata"]
-    assert ang_meta["offered_qos_profiles"][0]["reliability"] == "reliable"
+    assert qos_from_yaml(ang_meta["offered_qos_profiles"])[0]["reliability"] == "reliable"
     assert ang_meta["type_description_hash"] == schemas.type_hash(streams.TYPE_FLOAT64_MULTI_ARRAY)
-    assert topics[REF]["topic_metadata"]["offered_qos_profiles"][0]["durability"] == (
-        "transient_local")
+    ref_qos = qos_from_yaml(topics[REF]["topic_metadata"]["offered_qos_profiles"])
+    assert ref_qos[0]["durability"] == "transient_local"
     with open(bag / "live_0.mcap", "rb") as fh:
         reader = make_reader(fh)
         assert reader.get_summary().statistics.message_count == info["message_count"]

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.signal import ShortTimeFFT, get_window
+import scipy.signal
+from scipy.signal import get_window
 
 from crank_sim.spectrum import (
     WINDOWS,
@@ -12,8 +13,12 @@ from crank_sim.spectrum import (
     RollingSpectrum,
     SpectrumConfig,
     find_peaks,
+    frame_spectra,
     split_at_gaps,
 )
+
+#: SciPy >= 1.12 only (the Kilted lock); the Jazzy lock has SciPy 1.11.4 without it.
+ShortTimeFFT = getattr(scipy.signal, "ShortTimeFFT", None)
 
 FS = 20000.0
 L = 8192
@@ -69,6 +74,37 @@ def test_psd_parseval_and_white_noise_level():
     assert table.shape == (L // 2 + 1, 3) and np.array_equal(table[:, 1:], psd.T)
 
 
+@pytest.mark.parametrize(("length", "overlap", "window", "remove_mean"), [
+    (L, 0.5, "hann", True), (1000, 0.3, "flattop", False), (257, 0.9, "rectangular", True)])
+def test_frames_equal_direct_rfft_of_each_frame(length, overlap, window, remove_mean):
+    """Independent reference: numpy's rfft of each frame x[j hop : j hop + L] by hand.
+
+    The odd cases (hop not dividing L / 2, odd L) are where a ShortTimeFFT framing by
+    p0/k_offset goes wrong, so they pin the frame positions too.
+    """
+    rng = np.random.default_rng(7)
+    cfg = SpectrumConfig(window=window, length=length, overlap=overlap,
+                         averaging="last_n", averages=1000, remove_mean=remove_mean)
+    n = 4 * length + 3 * cfg.hop + 11
+    x = rng.standard_normal((n, 2)) + np.array([3.0, -1.0])
+    rs = RollingSpectrum(FS, 2, cfg, on_frame=lambda a, b, p: got.append((a, p.copy())))
+    got: list[tuple[float, np.ndarray]] = []
+    feed_signal(rs, x, block=613)
+    w = get_window(WINDOWS[window], length, fftbins=True)
+    starts = range(0, n - length + 1, cfg.hop)
+    assert [round(a * FS) for a, _ in got] == list(starts)
+    for (_, p), s0 in zip(got, starts):
+        frame = x[s0 : s0 + length].T
+        if remove_mean:
+            frame = frame - frame.mean(axis=1, keepdims=True)
+        mag = np.abs(np.fft.rfft(frame * w, axis=1)) / w.sum()
+        mag[:, 1 : (length + 1) // 2] *= 2.0  # single-sided: all bins but DC (and Nyquist)
+        np.testing.assert_allclose(p, mag**2, rtol=1e-9, atol=1e-14 * np.max(mag**2))
+    spec = frame_spectra(x[:length].T, w, cfg.hop, 1, remove_mean)
+    assert spec.shape == (2, 1, length // 2 + 1)
+
+
+@pytest.mark.skipif(ShortTimeFFT is None, reason="scipy.signal.ShortTimeFFT needs SciPy >= 1.12")
 def test_incremental_equals_shorttimefft_on_whole_signal():
     rng = np.random.default_rng(2)
     x = rng.standard_normal((5 * L, 3))

@@ -1,28 +1,80 @@
-"""rosbag2 bag metadata (``metadata.yaml``, version 9) and offered-QoS records.
+"""rosbag2 bag metadata (``metadata.yaml``, version 8) and offered-QoS records.
 
-QoS profiles are plain dicts in the rosbag2 v9 form: string enums (``keep_last``,
-``reliable``, ``transient_local``, ...) and ``{sec, nsec}`` durations, infinite =
-``{sec: 9223372036, nsec: 854775807}`` (``RMW_DURATION_INFINITE``). In
-``metadata.yaml`` they are a YAML list; in the MCAP channel metadata
-(``offered_qos_profiles``) the same list serialised as a YAML string.
+One format that the rosbag2 of Humble, Jazzy and Kilted all read (see
+``docs``/README *Recording*; ``test/test_bag_distros.py`` checks it against each
+distro's decode path):
+
+- ``version: 8``. Humble (``metadata_io.cpp``) has no version ceiling and reads the
+  fields of version 5; Jazzy and Kilted (``yaml.hpp``) read ``custom_data`` (v6+),
+  ``type_description_hash`` (v7+) and ``ros_distro`` (v8+). Version 9 cannot serve
+  Humble: there ``offered_qos_profiles`` is a YAML list, which Humble reads with
+  ``.as<std::string>()`` and fails on.
+- ``offered_qos_profiles`` is a YAML *string* holding a list of QoS mappings with
+  integer rmw enums (``history: 1`` = keep_last ...), both in ``metadata.yaml`` and
+  in the MCAP channel metadata: Humble's player decodes the enums with ``as<int>()``;
+  Jazzy/Kilted detect integers and decode them the same way.
+
+In memory (``TopicMeta.offered_qos_profiles``, :func:`qos_profile`,
+:func:`qos_from_rclpy`, :func:`qos_from_yaml`) profiles are plain dicts with the
+enum *names* (``keep_last``, ``reliable``, ``transient_local``, ...) and
+``{sec, nsec}`` durations, infinite = ``{sec: 9223372036, nsec: 854775807}``
+(``RMW_DURATION_INFINITE``); :func:`qos_to_yaml` writes the integers.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass, field
+from importlib import metadata as _importlib_metadata
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 METADATA_FILE = "metadata.yaml"
-METADATA_VERSION = 9
+METADATA_VERSION = 8
 STORAGE_ID = "mcap"
-DEFAULT_ROS_DISTRO = "kilted"
+#: ``ros_distro`` of a bag written where no ROS is found (no ROS_DISTRO, no rclpy).
+UNKNOWN_DISTRO = "unknown"
+#: rclpy's major version in each ROS 2 release (rclpy/package.xml on the distro branches).
+RCLPY_MAJOR_DISTRO = {3: "humble", 4: "iron", 7: "jazzy", 9: "kilted"}
 #: RMW_DURATION_INFINITE as rosbag2 writes it.
 INFINITE = {"sec": 9223372036, "nsec": 854775807}
 _INFINITE_NS = 9223372036854775807
+
+#: The rmw QoS enums (rmw/types.h): name -> integer, as rosbag2 versions <= 8 store them.
+QOS_ENUMS: dict[str, dict[str, int]] = {
+    "history": {"system_default": 0, "keep_last": 1, "keep_all": 2, "unknown": 3},
+    "reliability": {"system_default": 0, "reliable": 1, "best_effort": 2, "unknown": 3,
+                    "best_available": 4},
+    "durability": {"system_default": 0, "transient_local": 1, "volatile": 2, "unknown": 3,
+                   "best_available": 4},
+    "liveliness": {"system_default": 0, "automatic": 1, "manual_by_node": 2,
+                   "manual_by_topic": 3, "unknown": 4, "best_available": 5},
+}
+
+
+@functools.lru_cache(maxsize=1)
+def _rclpy_distro() -> str | None:
+    try:
+        version = _importlib_metadata.version("rclpy")
+    except _importlib_metadata.PackageNotFoundError:
+        return None
+    try:
+        return RCLPY_MAJOR_DISTRO.get(int(version.split(".")[0]))
+    except ValueError:
+        return None
+
+
+def detect_ros_distro() -> str:
+    """The ROS 2 distro in use: ``$ROS_DISTRO``, else the installed rclpy's, else ``unknown``.
+
+    ``ROS_DISTRO`` is set by a ROS install's setup script; the PyPI wheels do not set
+    it, so the rclpy distribution's version tells (7.x Jazzy, 9.x Kilted). rclpy is
+    not imported.
+    """
+    return os.environ.get("ROS_DISTRO") or _rclpy_distro() or UNKNOWN_DISTRO
 
 
 class _Dumper(yaml.SafeDumper):
@@ -42,7 +94,7 @@ def qos_profile(
     history: str = "keep_last",
     depth: int = 10,
 ) -> dict[str, Any]:
-    """One offered QoS profile in rosbag2 v9 form (infinite deadline/lifespan/lease)."""
+    """One offered QoS profile, enum names (infinite deadline/lifespan/lease)."""
     return {
         "history": history,
         "depth": int(depth),
@@ -71,7 +123,7 @@ def _duration(ns: int) -> dict[str, int]:
 
 
 def qos_from_rclpy(profile: Any) -> dict[str, Any]:
-    """rosbag2 v9 dict of an ``rclpy.qos.QoSProfile`` (e.g. from publisher endpoint info).
+    """QoS dict (enum names) of an ``rclpy.qos.QoSProfile`` (e.g. from endpoint info).
 
     Policies a declared profile leaves at the system default are recorded as the
     middleware offers them (what graph introspection reports for the publisher, and
@@ -91,22 +143,70 @@ def qos_from_rclpy(profile: Any) -> dict[str, Any]:
     }
 
 
+def _enum_to_int(key: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | str):
+        raise ValueError(f"QoS {key} {value!r}: not an enum name or integer")
+    if isinstance(value, int):
+        return value
+    try:
+        return QOS_ENUMS[key][value.lower()]
+    except KeyError:
+        raise ValueError(
+            f"QoS {key} '{value}' not one of {', '.join(QOS_ENUMS[key])}") from None
+
+
+def _enum_to_name(key: str, value: Any) -> Any:
+    if isinstance(value, int) and not isinstance(value, bool):
+        for name, number in QOS_ENUMS[key].items():
+            if number == value:
+                return name
+        return "unknown"
+    return value.lower() if isinstance(value, str) else value
+
+
 def qos_to_yaml(profiles: list[dict[str, Any]]) -> str:
-    """YAML string for the MCAP channel metadata ``offered_qos_profiles``."""
+    """``offered_qos_profiles`` text: a YAML list of profiles with integer enums.
+
+    The same string goes into ``metadata.yaml`` and the MCAP channel metadata;
+    ``""`` for no profiles (rosbag2 then plays with its default QoS).
+    """
     if not profiles:
         return ""
-    return _dump(list(profiles)).strip()
+    out = []
+    for q in profiles:
+        d = dict(q)
+        for key in QOS_ENUMS:
+            if key in d:
+                d[key] = _enum_to_int(key, d[key])
+        out.append(d)
+    return _dump(out).strip()
 
 
-def qos_from_yaml(text: str) -> list[dict[str, Any]]:
-    """Inverse of :func:`qos_to_yaml` (empty or invalid text -> ``[]``)."""
+def qos_from_yaml(text: Any) -> list[dict[str, Any]]:
+    """Profiles (enum names) from an ``offered_qos_profiles`` string or list.
+
+    Accepts integer or name enums (any rosbag2 version); empty or invalid -> ``[]``.
+    """
     if not text:
         return []
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError:
+    data = text
+    if isinstance(text, str):
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError:
+            return []
+    if not isinstance(data, list):
         return []
-    return [dict(x) for x in data] if isinstance(data, list) else []
+    out = []
+    for item in data:
+        if not isinstance(item, dict):
+            return []
+        d = dict(item)
+        for key in QOS_ENUMS:
+            if key in d:
+                d[key] = _enum_to_name(key, d[key])
+        out.append(d)
+    return out
 
 
 @dataclass
@@ -124,7 +224,7 @@ class TopicMeta:
             "name": self.name,
             "type": self.type,
             "serialization_format": self.serialization_format,
-            "offered_qos_profiles": [dict(q) for q in self.offered_qos_profiles],
+            "offered_qos_profiles": qos_to_yaml(self.offered_qos_profiles),
             "type_description_hash": self.type_description_hash,
         }
 
@@ -153,7 +253,10 @@ def build_metadata(
     custom_data: dict[str, str] | None = None,
     ros_distro: str | None = None,
 ) -> dict[str, Any]:
-    """The ``rosbag2_bagfile_information`` mapping (bag-wide time span from ``files``)."""
+    """The ``rosbag2_bagfile_information`` mapping (bag-wide time span from ``files``).
+
+    ``ros_distro`` defaults to :func:`detect_ros_distro` (the running ROS, or ``unknown``).
+    """
     used = [f for f in files if f.message_count > 0]
     start = min((f.starting_time for f in used), default=0)
     end = max((f.starting_time + f.duration for f in used), default=0)
@@ -171,7 +274,7 @@ def build_metadata(
         "relative_file_paths": [f.path for f in files],
         "files": [f.to_dict() for f in files],
         "custom_data": dict(custom_data) if custom_data else None,
-        "ros_distro": ros_distro or os.environ.get("ROS_DISTRO") or DEFAULT_ROS_DISTRO,
+        "ros_distro": ros_distro or detect_ros_distro(),
     }
 
 
@@ -240,3 +343,4 @@ def read_metadata(bag_dir: Path) -> dict[str, Any] | None:
         return None
     info = data.get("rosbag2_bagfile_information")
     return info if isinstance(info, dict) else None
+
