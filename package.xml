@@ -33,12 +33,12 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
 
-  <!-- MCAP container and CDR without rclpy. These rosdep keys may not resolve on
-       every distro: pip installs them (pip install mcap rosbags, pinned in
-       requirements.txt); run rosdep with
-       skip-keys "python3-mcap python3-rosbags python3-mcap-ros2-support". -->
-  <exec_depend>python3-mcap</exec_depend>
-  <exec_depend>python3-rosbags</exec_depend>
+  <!-- MCAP container and CDR without rclpy. Neither has an apt package on Ubuntu 24.04;
+       these rosdep keys (rosdistro rosdep/python.yaml) install them with pip:
+       python3-rosbags-pip -> rosbags; mcap-ros2-support -> mcap-ros2-support, which pulls
+       mcap (the MCAP reader/writer, with lz4 and zstandard). -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>mcap-ros2-support</exec_depend>
 
   <!-- MDF4 and TDMS export (crank_sim/io/mdf.py, tdms.py): no rosdep keys known; pip
        installs them (asammdf==8.1.2, npTDMS==1.13.0, pinned in requirements.txt; 8.1.2 is
@@ -48,7 +48,6 @@
   <exec_depend>python3-nptdms</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
-  <test_depend>python3-mcap-ros2-support</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

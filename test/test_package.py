@@ -26,8 +26,51 @@ REQUIRED_EXEC_DEPENDS = {
     "python3-scipy",
     "python3-yaml",
     "python3-matplotlib",
-    "python3-mcap",
+    "mcap-ros2-support",
+    "python3-rosbags-pip",
 }
+
+#: rosdep keys known to resolve on Ubuntu 24.04 (Jazzy), from ros/rosdistro @ 8468e88
+#: (2026-08): system keys in rosdep/python.yaml (line of the key; what Ubuntu gets),
+#: ROS packages released in humble/, jazzy/ and kilted/distribution.yaml (repository).
+KNOWN_ROSDEP_KEYS = {
+    "python3-numpy": "python.yaml:5923 apt python3-numpy",
+    "python3-scipy": "python.yaml:8194 apt python3-scipy",
+    "python3-yaml": "python.yaml:9553 apt python3-yaml",
+    "python3-matplotlib": "python.yaml:5437 apt python3-matplotlib",
+    "python3-tqdm": "python.yaml:9009 apt python3-tqdm",
+    "python3-pytest": "python.yaml:7446 apt python3-pytest",
+    "python3-rosbags-pip": "python.yaml:7996 pip rosbags",
+    "mcap-ros2-support": "python.yaml:328 pip mcap-ros2-support (pulls mcap)",
+    "rclpy": "distribution.yaml repository rclpy",
+    "std_msgs": "distribution.yaml repository common_interfaces",
+    "diagnostic_msgs": "distribution.yaml repository common_interfaces",
+    "sensor_msgs": "distribution.yaml repository common_interfaces",
+    "rosgraph_msgs": "distribution.yaml repository rcl_interfaces",
+    "builtin_interfaces": "distribution.yaml repository rcl_interfaces",
+    "rcl_interfaces": "distribution.yaml repository rcl_interfaces",
+    "ament_index_python": "distribution.yaml repository ament_index",
+    "launch": "distribution.yaml repository launch",
+    "launch_ros": "distribution.yaml repository launch_ros",
+}
+#: Keys that look plausible but are not in rosdistro (``rosdep install`` stops on them).
+NOT_ROSDEP_KEYS = {"python3-mcap", "python3-rosbags", "python3-mcap-ros2-support"}
+#: Third-party top-level import -> the rosdep key that installs it. ROS interface and
+#: client packages are their own keys.
+IMPORT_KEYS = {
+    "numpy": "python3-numpy",
+    "scipy": "python3-scipy",
+    "yaml": "python3-yaml",
+    "matplotlib": "python3-matplotlib",
+    "tqdm": "python3-tqdm",
+    "pytest": "python3-pytest",
+    "rosbags": "python3-rosbags-pip",
+    "mcap": "mcap-ros2-support",
+    "mcap_ros2": "mcap-ros2-support",
+}
+ROS_IMPORTS = {"rclpy", "std_msgs", "diagnostic_msgs", "sensor_msgs", "rosgraph_msgs",
+               "builtin_interfaces", "rcl_interfaces", "ament_index_python", "launch",
+               "launch_ros"}
 EXPECTED_SCRIPTS = {
     "crank_sim": "crank_sim.cli:main",
     "simulator_node": "crank_sim.nodes.simulator_node:main",
@@ -137,6 +180,56 @@ def test_package_xml_dependencies(package_xml):
     assert REQUIRED_DEPENDS <= depends, REQUIRED_DEPENDS - depends
     assert REQUIRED_EXEC_DEPENDS <= exec_depends, REQUIRED_EXEC_DEPENDS - exec_depends
     assert "python3-pytest" in test_depends
+
+
+def _declared(package_xml: ET.Element, *tags: str) -> set[str]:
+    return {e.text.strip() for tag in tags for e in package_xml.findall(tag)}
+
+
+def test_every_dependency_is_a_known_rosdep_key(package_xml):
+    """A ``rosdep check``-style test: every key must be in the table from rosdistro."""
+    tags = ("depend", "exec_depend", "build_depend", "test_depend", "build_export_depend")
+    keys = _declared(package_xml, *tags)
+    assert keys, "package.xml declares no dependencies"
+    unknown = sorted(k for k in keys if k not in KNOWN_ROSDEP_KEYS)
+    assert not unknown, f"not known rosdep keys: {unknown}"
+    assert not keys & NOT_ROSDEP_KEYS
+
+
+def _third_party_imports(paths: list[Path]) -> dict[str, str]:
+    """Top-level imported module -> first file importing it (stdlib and local excluded)."""
+    local = {"crank_sim"} | {p.stem for p in (ROOT / "test").glob("*.py")}
+    found: dict[str, str] = {}
+    for path in paths:
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            else:
+                continue
+            for name in names:
+                top = name.split(".")[0]
+                if top in sys.stdlib_module_names or top in local or top == "__future__":
+                    continue
+                found.setdefault(top, str(path.relative_to(ROOT)))
+    return found
+
+
+def test_every_import_is_declared(package_xml):
+    runtime = sorted([*PKG.rglob("*.py"), *(ROOT / "launch").glob("*.py")])
+    tests = sorted((ROOT / "test").glob("*.py"))
+    run_keys = _declared(package_xml, "depend", "exec_depend")
+    test_keys = run_keys | _declared(package_xml, "test_depend")
+    for files, keys, what in ((runtime, run_keys, "depend/exec_depend"),
+                              (tests, test_keys, "test_depend")):
+        imports = _third_party_imports(files)
+        assert "numpy" in imports and "rclpy" in imports  # the scan sees real imports
+        for module, where in sorted(imports.items()):
+            key = module if module in ROS_IMPORTS else IMPORT_KEYS.get(module)
+            assert key is not None, f"{where} imports {module}: add its rosdep key to the table"
+            assert key in keys, f"{where} imports {module}: package.xml lacks <{what}> {key}"
 
 
 def test_versions_agree(package_xml):
