@@ -1,4 +1,4 @@
-"""Engine excitation of the twin: cylinder pressure and crank-pin forces (MODEL.md "Excitation").
+"""Engine excitation of the twin: cylinder pressure and crank-pin forces (docs/model.md Excitation)
 
 Closed cycle from IVC (at BDC) to EVO: single-zone first law with a polytropic exponent n and a
 Wiebe heat release, dp/dth = -n p V'/V + (n - 1)/V dQ/dth. It is linear in p, so the cycle is

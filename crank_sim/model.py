@@ -1,4 +1,4 @@
-"""Assembly of the linearised crankshaft model: M, C, K in the MODEL.md coordinates.
+"""Assembly of the linearised crankshaft model: M, C, K in the docs/model.md coordinates.
 
 Generalised coordinates (SI): ``u_n1, u_n2`` radial and ``u_t1, u_t2``
 tangential bending of the two cranks (m), ``phi_L, phi_P`` torsion of the
@@ -8,7 +8,7 @@ theta), then one angle per damper ring (``phi_TVD``, ``phi_TVD2``).
 The equations are ``M q'' + C q' + K q = Q(t)``; the shaft stiffness is
 ``T' K_s T`` with ``s = (u_n1, u_n2, u_t1, u_t2, phi_L - phi_P)`` (paper eq. 2),
 and the mass matrix carries the inertial coupling ``m_w R`` between ``phi_L``
-and each ``u_t`` (MODEL.md). Assembly is separate from analysis
+and each ``u_t`` (docs/model.md). Assembly is separate from analysis
 (:mod:`crank_sim.modal`) and from time integration.
 """
 

@@ -2,7 +2,7 @@
 
 The CLI (``--set KEY=VALUE``), the YAML params file (``config/twinair.yaml``)
 and the ROS nodes (declared parameters with descriptors) all read
-:data:`PARAMETERS`. Symbol names follow ``MODEL.md``. Defaults are the Fiat
+:data:`PARAMETERS`. Symbol names follow ``docs/model.md``. Defaults are the Fiat
 TwinAir estimates; the config file gives the reasoning for each estimate.
 """
 
@@ -128,7 +128,7 @@ def _p(name, default, unit, lo, hi, description, group="model", runtime=True) ->
 
 
 PARAMETERS: tuple[ParamSpec, ...] = (
-    # --- crank train inertia (MODEL.md symbols) ---
+    # --- crank train inertia (docs/model.md symbols) ---
     _p("m_w", 1.2, "kg", 1e-3, 100.0, "equivalent rotating mass at each crank pin"),
     _p("R", 0.043, "m", 1e-3, 1.0, "crank radius (half the stroke)"),
     _p("I_kL", 0.075, "kg m^2", 1e-5, 10.0,

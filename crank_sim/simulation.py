@@ -4,7 +4,7 @@
 (and the batch runner drives with long blocks). Sample ``n`` sits at time
 ``n / fs`` after the stream epoch, so blocks join without gaps or overlaps.
 
-The generalised load (MODEL.md, linearised) at each sample is::
+The generalised load (docs/model.md, linearised) at each sample is::
 
     Q[u_n,i]  = F_r,i + m_w R Omega^2          (pin radial force + centrifugal)
     Q[u_t,i]  = F_t,i                          (pin tangential force)

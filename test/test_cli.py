@@ -40,7 +40,7 @@ def test_modes_json_has_documented_keys_and_matrices(capsys):
     f = out["frequencies_hz"]
     assert f == sorted(f) and len(f) == len(out["damping_ratios"]) == 7
     torsional = [x for x, d in zip(f, out["dominant_dofs"], strict=True) if d.startswith("phi")]
-    assert any(400 <= x <= 700 for x in torsional)  # MODEL.md: first torsional 400-700 Hz
+    assert any(400 <= x <= 700 for x in torsional)  # docs/model.md: first torsional 400-700 Hz
 
 
 def test_modes_options_change_the_model(capsys):

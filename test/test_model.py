@@ -30,10 +30,10 @@ def test_matrices_symmetric_and_definite(damper, coupling, boundary):
 
 
 def test_stiffness_is_paper_matrix_in_shaft_coordinates():
-    """K restricted to the shaft equals T' K_s T with K_s written out here (MODEL.md, eq. 2)."""
+    """K restricted to the shaft equals T' K_s T with K_s written out here (docs/model.md eq. 2)."""
     m = assemble(P, damper="none", boundary="free")
     p = P
-    ks = np.array([  # written from MODEL.md, not taken from the code under test
+    ks = np.array([  # written from docs/model.md, not taken from the code under test
         [p["k_nn11"], -p["k_nn12"], 0, 0, 0],
         [-p["k_nn12"], p["k_nn22"], 0, 0, 0],
         [0, 0, p["k_tt11"], -p["k_tt12"], p["k_t1th"]],
@@ -187,7 +187,7 @@ def test_den_hartog_on_the_assembled_rubber_damper():
 
 
 def test_full_matrices_equal_a_hand_assembly():
-    """M and K of the default model (rubber damper, driveline) entry by entry from MODEL.md."""
+    """M and K of the default model (rubber damper, driveline) entry by entry from docs/model.md."""
     p = P
     m = assemble(p)
     mw, R = p["m_w"], p["R"]

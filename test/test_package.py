@@ -367,3 +367,27 @@ def test_core_module_list_is_sane():
 def test_core_module_imports_without_rclpy(module, blocked_import_results):
     error = blocked_import_results[module]
     assert not error, f"{module} failed to import with rclpy blocked:\n{error}"
+
+
+# ---------------------------------------------------------------- license and model doc
+
+
+def test_license_is_apache_2(package_xml):
+    text = (ROOT / "LICENSE").read_text()
+    assert package_xml.findtext("license") == "Apache-2.0"
+    assert "Apache License" in text and "Version 2.0, January 2004" in text
+    assert "END OF TERMS AND CONDITIONS" in text and "APPENDIX" in text  # the full text
+    assert len(text.splitlines()) > 190
+
+
+def test_model_derivation_is_in_the_repository_and_linked():
+    doc = (ROOT / "docs" / "model.md").read_text()
+    for heading in ("## Kinetic energy", "## Speed-dependent terms", "## Test-bench driveline",
+                    "## Potential energy", "## Excitation"):
+        assert heading in doc
+    readme = (ROOT / "README.md").read_text()
+    assert "(docs/model.md)" in readme
+    stale = [str(p.relative_to(ROOT)) for p in [*PKG.rglob("*.py"), *(ROOT / "test").glob("*.py"),
+                                                ROOT / "README.md"]
+             if "MODEL.md" in p.read_text() and p.name != "test_package.py"]
+    assert not stale, f"cite docs/model.md, not MODEL.md: {stale}"

@@ -1,4 +1,4 @@
-"""The generalised loads and operating states of the simulator, against MODEL.md and public data."""
+"""Generalised loads and operating states of the simulator against docs/model.md and public data"""
 
 import numpy as np
 import pytest
@@ -15,7 +15,7 @@ def cycle(rpm, load, n=1440):
 
 
 def test_load_mapping_is_the_virtual_work_of_the_pin_forces():
-    """Q[u_n] = F_r + m_w R Omega^2, Q[u_t] = F_t, Q[phi_L] = R (F_t1 + F_t2) (MODEL.md)."""
+    """Q[u_n] = F_r + m_w R Omega^2, Q[u_t] = F_t, Q[phi_L] = R (F_t1 + F_t2) (docs/model.md)."""
     sim = Simulator(P.updated({"damper": "none"}))
     kin = cycle(4000.0, 0.7)
     Q = sim.loads(kin)
