@@ -1,6 +1,6 @@
 """rosbag2-compatible MCAP recording (no rclpy needed for batch use).
 
-- :class:`BagWriter` / :class:`StorageOptions`: bag directory (``metadata.yaml`` v9 +
+- :class:`BagWriter` / :class:`StorageOptions`: bag directory (``metadata.yaml`` v8 +
   ``<name>_N.mcap``) or a single ``.mcap`` file; crash-safe flushing, splitting.
 - :func:`write_result_bag`: a batch ``SimulationResult`` as the live topics.
 - :mod:`.info`, :mod:`.export`, :mod:`.recover`: the ``crank_sim bag`` tools.

@@ -1,6 +1,6 @@
 """BagWriter: rosbag2-compatible MCAP bags (directory or single ``.mcap`` file).
 
-A bag directory ``<dir>`` holds ``metadata.yaml`` (rosbag2 v9) and storage files
+A bag directory ``<dir>`` holds ``metadata.yaml`` (rosbag2 v8: Humble to Kilted) and storage files
 ``<dir>/<name>_0.mcap``, ``_1`` ... (``name`` = the directory's base name). Each
 file has profile ``ros2``, one ``ros2msg`` schema per type (full concatenated
 definition), one ``cdr`` channel per topic with ``offered_qos_profiles`` and
