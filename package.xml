@@ -40,12 +40,11 @@
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>mcap-ros2-support</exec_depend>
 
-  <!-- MDF4 and TDMS export (crank_sim/io/mdf.py, tdms.py): no rosdep keys known; pip
-       installs them (asammdf==8.1.2, npTDMS==1.13.0, pinned in requirements.txt; 8.1.2 is
-       the newest asammdf that accepts numpy 1.26, as on Jazzy); run rosdep with
-       skip-keys "python3-asammdf python3-nptdms". -->
-  <exec_depend>python3-asammdf</exec_depend>
-  <exec_depend>python3-nptdms</exec_depend>
+  <!-- MDF4 and TDMS export (crank_sim/io/mdf.py, tdms.py; imported only when exporting):
+       rosdistro has no key for asammdf or npTDMS, and an unknown key stops
+       `rosdep install`, so they are not declared here. pip installs them
+       (pip install asammdf==8.1.2 npTDMS==1.13.0, pinned in requirements.txt and
+       requirements-jazzy.txt; 8.1.2 is the newest asammdf that accepts numpy 1.26). -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -68,6 +68,9 @@ IMPORT_KEYS = {
     "mcap": "mcap-ros2-support",
     "mcap_ros2": "mcap-ros2-support",
 }
+#: Imports rosdistro has no key for (rosdep/python.yaml @ 8468e88): not declared in
+#: package.xml (an unknown key stops ``rosdep install``), pip-installed from both locks.
+PIP_ONLY_IMPORTS = {"asammdf": "asammdf", "nptdms": "npTDMS"}
 ROS_IMPORTS = {"rclpy", "std_msgs", "diagnostic_msgs", "sensor_msgs", "rosgraph_msgs",
                "builtin_interfaces", "rcl_interfaces", "ament_index_python", "launch",
                "launch_ros"}
@@ -227,9 +230,20 @@ def test_every_import_is_declared(package_xml):
         imports = _third_party_imports(files)
         assert "numpy" in imports and "rclpy" in imports  # the scan sees real imports
         for module, where in sorted(imports.items()):
+            if module in PIP_ONLY_IMPORTS:
+                continue  # test_pip_only_imports_are_pinned
             key = module if module in ROS_IMPORTS else IMPORT_KEYS.get(module)
             assert key is not None, f"{where} imports {module}: add its rosdep key to the table"
             assert key in keys, f"{where} imports {module}: package.xml lacks <{what}> {key}"
+
+
+def test_pip_only_imports_are_pinned_in_both_locks(package_xml):
+    for lock in ("requirements.txt", "requirements-jazzy.txt"):
+        pins = {ln.split("==")[0].lower() for ln in (ROOT / lock).read_text().splitlines()
+                if "==" in ln and not ln.startswith("#")}
+        for module, dist in PIP_ONLY_IMPORTS.items():
+            assert dist.lower() in pins, f"{lock} does not pin {dist} (imported as {module})"
+    assert "asammdf" in (ROOT / "package.xml").read_text()  # the comment says how to install
 
 
 def test_versions_agree(package_xml):
