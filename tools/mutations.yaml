@@ -159,3 +159,39 @@
   new: "        modes.append(Mode(abs(li.imag) / (2 * np.pi), abs(li.imag) / (2 * np.pi),"
   tests: [test/test_studies.py::test_campbell_crossings_are_order_lines_meeting_modal_frequencies]
   why: "natural frequency reported as the damped one (Im lambda instead of |lambda|)"
+
+# --- HIL outputs (issue 14) ------------------------------------------------------------------
+- id: udp-header-big-endian
+  file: crank_sim/io/udp.py
+  old: 'HEADER = struct.Struct("<IHHQId")'
+  new: 'HEADER = struct.Struct(">IHHQId")'
+  tests: [test/test_udp.py, -k, header_layout]
+  why: "the documented layout is little-endian; HIL targets decode it byte by byte"
+
+- id: wheel-edges-ignore-torsional-speed
+  file: crank_sim/signal/wheels.py
+  old: "a_s, w_s = theta + q[:, self._i_station], omega + qd[:, self._i_station]"
+  new: "a_s, w_s = theta + q[:, self._i_station], omega + 0.0 * qd[:, self._i_station]"
+  tests: [test/test_wheels.py, -k, analytic_motion]
+  why: "Hermite slopes without phi' degrade the edge times to worse than linear"
+
+- id: wheel-missing-tooth-off-by-one
+  file: crank_sim/signal/wheels.py
+  old: "(pos < self.teeth - self.missing)"
+  new: "(pos <= self.teeth - self.missing)"
+  tests: [test/test_wheels.py, -k, missing_tooth]
+  why: "a 60-2 wheel that keeps one of its missing teeth"
+
+- id: kpi-velocity-single-integration
+  file: crank_sim/signal/kpis.py
+  old: "v2 = np.sum(psd[sel] / (2.0 * np.pi * f[sel]) ** 2) * df"
+  new: "v2 = np.sum(psd[sel] / (2.0 * np.pi * f[sel])) * df"
+  tests: [test/test_kpis.py, -k, sine]
+  why: "velocity PSD is the acceleration PSD over (2 pi f)^2, not (2 pi f)"
+
+- id: mf4-float32-samples
+  file: crank_sim/io/mdf.py
+  old: "rows = np.ascontiguousarray(rows, dtype=np.float64)"
+  new: "rows = np.ascontiguousarray(rows, dtype=np.float32)"
+  tests: [test/test_files.py, -k, "round_trips and mf4"]
+  why: "MF4 export must keep the simulated float64 values bit-exact"
