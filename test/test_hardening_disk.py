@@ -12,6 +12,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -222,3 +223,48 @@ def test_real_full_file_system(tiny_fs):
                          timeout=300)
     assert res.returncode == 1 and "No space left on device" in res.stderr, res.stderr
     assert list(tiny_fs.iterdir()) == []
+
+
+def test_recorder_node_main_exits_1_on_full_disk(tmp_path, ros_domain):
+    """The console script stops by itself on the first write error, one line, exit 1."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from test_recorder import Sim, _publish_paced, spin_until
+
+    bag = tmp_path / "full"
+    code = (
+        f"import sys; sys.path.insert(0, {str(TEST)!r})\n"
+        "from fakes import FullDisk\n"
+        "import crank_sim.bag.writer as w\n"
+        "w._default_opener = lambda p: FullDisk(p, 150_000)\n"
+        "from crank_sim.nodes.recorder_node import main\n"
+        "sys.exit(main())\n"
+    )
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, "--ros-args", "-r", "__ns:=/crank", "-p",
+         f"bag_dir:={bag}", "-p", "discovery_period:=0.2", "-p", "chunk_size:=32768"],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    sim = Sim(ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(sim.node)
+    try:
+        assert spin_until(ex, sim.matched, 20.0), "recorder did not subscribe"
+        end = time.monotonic() + 20.0
+        while proc.poll() is None and time.monotonic() < end:
+            _publish_paced(ex, sim, 0.2)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        sim.node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    assert proc.returncode == 1, (out, err[-2000:])
+    errors = [ln for ln in err.splitlines() if ln.startswith("recorder_node: error:")]
+    assert len(errors) == 1 and "Traceback" not in err, err[-2000:]
+    assert written_count(errors[0]) == reader_count(bag) > 0
+    no_temp_files(bag)
