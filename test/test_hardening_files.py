@@ -178,7 +178,9 @@ def test_flipped_bytes_give_one_line_and_recover_drops_bad_chunks(tmp_path, wher
     assert res.returncode == 0, res.stderr
     got = rosbags_count(bag)
     assert got == mcap_count(bag) == read_metadata(bag)["message_count"]
-    assert 0.5 * total < got < total
+    # the flip may land in a message index (not CRC-protected, not needed by the readers):
+    # then nothing is lost; inside a chunk, that chunk is dropped
+    assert 0.5 * total < got <= total
     assert f"{got} messages" in res.stdout.splitlines()[-1]
     res = run_cli("bag", "info", str(bag))
     assert res.returncode == 0, res.stderr
