@@ -49,7 +49,8 @@ def no_temp_files(path: Path) -> None:
     assert not left, left
 
 
-def full_disk_cli(args: list[str], limit: int, cwd: Path, timeout: float = 120):
+def full_disk_cli(args: list[str], limit: int, cwd: Path, timeout: float = 120,
+                  domain: int | None = None):
     """Run ``crank_sim ARGS`` with every bag storage file on a disk that fills at ``limit``."""
     code = (
         f"import sys; sys.path.insert(0, {str(TEST)!r})\n"
@@ -60,6 +61,8 @@ def full_disk_cli(args: list[str], limit: int, cwd: Path, timeout: float = 120):
         f"sys.exit(main({args!r}))\n"
     )
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    if domain is not None:
+        env["ROS_DOMAIN_ID"] = str(domain)
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           cwd=cwd, timeout=timeout, env=env)
 
@@ -175,11 +178,7 @@ def test_recorder_stops_on_first_write_error(tmp_path, ros_domain):
 def test_run_record_on_full_disk_exits_nonzero_with_one_line(tmp_path, ros_domain):
     env_args = ["run", "--duration", "30", "--no-spectrum", "--record", "bag",
                 "--ros-args", "-p", "use_sim_time:=false"]
-    os.environ["ROS_DOMAIN_ID"] = str(ros_domain)
-    try:
-        res = full_disk_cli(env_args, 2_000_000, tmp_path, timeout=60)
-    finally:
-        del os.environ["ROS_DOMAIN_ID"]
+    res = full_disk_cli(env_args, 2_000_000, tmp_path, timeout=60, domain=ros_domain)
     assert res.returncode == 1, (res.stdout, res.stderr)
     errors = [ln for ln in res.stderr.splitlines() if ln.startswith("crank_sim: error:")]
     assert len(errors) == 1, res.stderr
