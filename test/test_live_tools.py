@@ -67,7 +67,9 @@ def test_echo_joint_states_spectra_peaks_and_diagnostics(engine):
     assert "angular:" in res.stdout and "Hz (order" in res.stdout
     res = cli(engine, "echo", "spectrum/angular", "--once", "--timeout", "30")
     assert res.returncode == 0 and "f_hz 0 .. 10000 Hz" in res.stdout, res.stderr
-    res = cli(engine, "echo", "/diagnostics", "--once", "--timeout", "30")
+    # three nodes publish /diagnostics at 1 Hz (simulator, spectrum, condition KPIs):
+    # six messages hold the simulator's status whatever the order they come in
+    res = cli(engine, "echo", "/diagnostics", "--count", "6", "--timeout", "30")
     assert res.returncode == 0 and "real_time_factor:" in res.stdout, res.stderr
 
 
