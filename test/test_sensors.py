@@ -141,7 +141,9 @@ def bearing_acceleration_by_differences(r, gamma: float) -> np.ndarray:
 
 
 def test_sensors_against_independent_references_and_reproducible():
-    p = Parameters().updated({"fs": 50000.0, "speed_rpm": 2500.0, "load": 0.5,
+    # 200 kHz: the differences' error (h^4 / 90 x the 6th derivative) stays ~1e-5 even for
+    # the start transient of 6 kHz bending modes
+    p = Parameters().updated({"fs": 200000.0, "speed_rpm": 2500.0, "load": 0.5,
                               "encoder_jitter": 0.0, "encoder_line_error": 0.0,
                               "encoder_clock": 1e10})
     r = simulate(p, 0.1)
@@ -181,7 +183,7 @@ def test_sensors_against_independent_references_and_reproducible():
     inner = slice(2, -2)
     scale = np.abs(ref[inner]).max()
     assert scale > 1.0  # m/s^2
-    assert np.abs(acc[inner, 1] - ref[inner]).max() < 5e-4 * scale  # measured 7e-5
+    assert np.abs(acc[inner, 1] - ref[inner]).max() < 2e-4 * scale  # measured 2e-5
 
     # seeded noise on top: reproducible, the set rms, and the same signal underneath
     loud = quiet.updated({"accelerometer_noise": 0.5, "sensor_seed": 3})
@@ -192,10 +194,11 @@ def test_sensors_against_independent_references_and_reproducible():
 
     # the live simulator's blocks give the same streams as the batch result
     sim = Simulator(p)
-    blocks = [sim.advance(1000) for _ in range(5)]
+    blocks = [sim.advance(1000) for _ in range(len(r.t) // 1000)]
     np.testing.assert_allclose(pulses(EncoderIAS(p, sim.model), blocks), got, rtol=1e-9)
+    lsb = 2 * quiet["accelerometer_range"] / 2 ** quiet["accelerometer_bits"]
     np.testing.assert_allclose(feed(Accelerometer(quiet, sim.model), blocks), acc,
-                               rtol=1e-9, atol=1e-9 * scale)
+                               rtol=1e-9, atol=2.5 * lsb)  # a rounding may flip one code
 
 
 def test_accelerometer_sees_a_rotating_static_deflection_at_order_one():
