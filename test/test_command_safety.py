@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+import rclpy.subscription
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64
@@ -21,6 +22,9 @@ from crank_sim.nodes.command_guard import CommandGuard
 from crank_sim.parameters import PARAMETERS, SPECS
 
 ROOT = Path(__file__).resolve().parents[1]
+#: Kilted's rclpy gives the publisher gid in MessageInfo; Jazzy's does not.
+HAS_PUBLISHER_GID = "publisher_gid" in getattr(
+    getattr(rclpy.subscription, "MessageInfo", None), "__annotations__", {})
 SAFETY = {s.name: s.default for s in PARAMETERS if s.group == "safety"}
 LIMITS = {"speed_limit_rpm": 3000.0, "load_limit": 0.5, "max_speed_rate_limit": 2000.0,
           "command_timeout": 0.4, "safe_speed_rpm": 1200.0}
@@ -157,7 +161,10 @@ def test_command_source_takes_commands_from_that_node_only(rig):
     for _ in range(3):
         rig.cmd_speed.publish(Float64(data=2000.0))
         rig.spin_until(lambda: False, timeout=0.2)
-    if node.guard.source == "/probe":
+    assert node.guard.source_unsupported == (not HAS_PUBLISHER_GID)
+    if not HAS_PUBLISHER_GID:  # Jazzy: the source cannot be checked, so nothing is taken
+        assert node.sim.speed_command == 1000.0 and node.guard.refused_sources >= 3
+    elif node.guard.source == "/probe":
         assert node.sim.speed_command == 2000.0 and node.guard.refused_sources == 0
     else:
         assert node.sim.speed_command == 1000.0 and node.guard.refused_sources >= 3
