@@ -182,14 +182,18 @@ def main(argv: list[str] | None = None) -> int:
         scratch_copy(copy)
         start = time.monotonic()
         if not args.no_baseline:
-            selection = tuple(dict.fromkeys(t for m in mutations for t in m.tests))
-            rc, tail = run_tests(copy, selection, args.timeout * 2)
-            if rc != 0:
-                print(f"mutate: the selected tests fail without any mutation (exit {rc}):\n"
-                      f"{tail}", file=sys.stderr)
-                return 2
-            print(f"baseline: {len(selection)} test selections pass "
-                  f"({time.monotonic() - start:.0f} s)")
+            # plain selections in one run; those with options (-k EXPR) each on their own
+            plain = tuple(dict.fromkeys(t for m in mutations for t in m.tests
+                                        if not any(x.startswith("-") for x in m.tests)))
+            runs = ([plain] if plain else []) + list(dict.fromkeys(
+                m.tests for m in mutations if any(x.startswith("-") for x in m.tests)))
+            for selection in runs:
+                rc, tail = run_tests(copy, selection, args.timeout * 2)
+                if rc != 0:
+                    print(f"mutate: the selected tests fail without any mutation (exit {rc}:"
+                          f" {' '.join(selection)}):\n{tail}", file=sys.stderr)
+                    return 2
+            print(f"baseline: the selected tests pass ({time.monotonic() - start:.0f} s)")
         survived, errors = [], []
         width = max(len(m.id) for m in mutations)
         for m in mutations:
