@@ -5,9 +5,10 @@ Wiebe heat release, dp/dth = -n p V'/V + (n - 1)/V dQ/dth. It is linear in p, so
 p_int * U + Q * H with U = (V_ivc/V)^n and H = (n - 1) V^-n int V^(n-1) x_b' dth. The gas
 exchange runs at the exhaust / intake pressure, joined by C-infinity blends (IVC, blow-down
 after EVO, valve overlap). The cycle pressure is thus p_int*A + Q*B + p_exh*C with three unit
-traces A, B, C. As p = P0 + load * P1_i it is tabulated once as a periodic (C2) cubic spline
-on a uniform grid and evaluated by one gather and Horner's rule. Kinematics: exact slider crank.
-SI units, angles in rad.
+traces A, B, C, tabulated once as periodic (C2) cubic splines on a uniform grid and evaluated
+by one gather and Horner's rule. The engine map (:meth:`EngineExcitation.operating_point`)
+gives p_int, Q and p_exh per sample from speed and load, so the traces need no rebuild when
+the speed changes. Kinematics: exact slider crank. SI units, angles in rad.
 """
 
 from __future__ import annotations
@@ -24,7 +25,6 @@ from crank_sim.parameters import ParameterError, Parameters
 FOUR_PI = 4.0 * np.pi
 N_NODES = 4096  #: spline nodes per 720 deg cycle (power of two; 0.176 deg spacing)
 _SUB = 16  #: fine sub-steps per node interval for the heat-release integral
-_CYL = np.array([0, 1])
 IVC_BLEND_DEG = 40.0  #: intake -> compression blend width, centred on BDC (IVC)
 OVERLAP_BLEND_DEG = 60.0  #: exhaust -> intake blend width, centred on gas-exchange TDC
 
@@ -70,11 +70,19 @@ class EngineExcitation:
         self.n = float(params["polytropic_n"])
         self.p_cc = float(params["p_crankcase"])
         self.p_int0 = float(params["p_intake_motored"])
-        self.dp_int = float(params["p_boost_full"]) - self.p_int0
+        self.p_wot = float(params["p_intake_wot"])
+        self.p_boost_full = float(params["p_boost_full"])
         self.p_exh0 = float(params["p_exhaust"])
         self.dp_exh = float(params["p_exhaust_full"]) - self.p_exh0
         self.q_full = float(params["heat_release_full"])
-        self.fmep = float(params["friction_mep"])
+        self._boost = tuple(float(params[k]) for k in (
+            "boost_onset_rpm", "boost_full_rpm", "boost_fade_rpm", "boost_fade"))
+        if self._boost[1] <= self._boost[0]:
+            raise ParameterError(
+                f"parameter 'boost_full_rpm' ({self._boost[1]:g} rpm) must exceed "
+                f"boost_onset_rpm ({self._boost[0]:g} rpm)")
+        self._fmep = tuple(float(params[k]) for k in (
+            "friction_mep", "friction_mep_krpm", "friction_mep_krpm2"))
         self.scale = np.asarray(cylinder_scale, dtype=float).reshape(2)
         self.offsets = np.radians([0.0, float(params["cylinder2_offset"])])
         self._same_pin = bool(np.isclose(np.cos(self.offsets[1]), 1.0))
@@ -131,37 +139,66 @@ class EngineExcitation:
         return np.stack([w_c * u + (1.0 - w_c) * (1.0 - g), w_c * h, (1.0 - w_c) * g], axis=-1)
 
     def _build_table(self) -> None:
-        """Spline coefficients of p = P0 + load * P1_i, rows (P0, P1) x powers u^3..u^0."""
+        """Spline coefficients of the unit traces, rows (A, B, C) x powers u^3..u^0."""
         n = N_NODES
         self._inv_h = n / FOUR_PI
         psi = np.radians(-270.0) + FOUR_PI / (n * _SUB) * np.arange(n * _SUB)
         abc = np.roll(self._unit_traces(psi)[::_SUB], -(3 * n) // 8, axis=0)  # from phi = 0
-        p0 = abc @ [self.p_int0, 0.0, self.p_exh0]
-        cols = [p0] + [abc @ [self.dp_int, self.q_full * k, self.dp_exh] for k in self.scale]
-        y = np.stack(cols, axis=-1)
         phi = np.arange(n + 1) * (FOUR_PI / n)
-        c = CubicSpline(phi, np.vstack([y, y[:1]]), bc_type="periodic").c  # (4, n, 3)
+        c = CubicSpline(phi, np.vstack([abc, abc[:1]]), bc_type="periodic").c  # (4, n, 3)
         c = c * (FOUR_PI / n) ** np.arange(3, -1, -1)[:, None, None]  # local u in [0, 1)
-        rows = [np.concatenate([c[:, :, 0], c[:, :, 0]], axis=1),  # P0, both cylinders
-                np.concatenate([c[:, :, 1], c[:, :, 2]], axis=1)]  # P1 of cylinder 1, 2
-        self._coef = np.ascontiguousarray(np.vstack(rows))  # (8, 2 n)
+        self._coef = np.ascontiguousarray(c.transpose(2, 0, 1).reshape(12, n))  # (12, n)
 
-    def _pressure(self, angle: np.ndarray, load: np.ndarray, cyl: np.ndarray) -> np.ndarray:
-        """Pressure, Pa, at cycle angle (rad, any real value); load and cylinder 0/1 broadcast."""
+    # --- engine map -------------------------------------------------------------------------
+    def boost_ratio(self, rpm: ArrayLike) -> np.ndarray:
+        """Share of the boost increment p_boost_full - p_intake_wot reached at full load.
+
+        Rises as a cubic smoothstep from boost_onset_rpm to boost_full_rpm (the turbo
+        spooling up), then falls by boost_fade per 1000 rpm above boost_fade_rpm (the
+        power-limited boost target); dimensionless, in [0, 1].
+        """
+        onset, full, fade_rpm, fade = self._boost
+        x = np.clip((np.asarray(rpm, dtype=float) - onset) / (full - onset), 0.0, 1.0)
+        rise = x * x * (3.0 - 2.0 * x)
+        return rise * np.clip(1.0 - fade * np.maximum(np.asarray(rpm) - fade_rpm, 0.0) / 1e3,
+                              0.0, 1.0)
+
+    def operating_point(self, omega: ArrayLike, load: ArrayLike
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Intake pressure (Pa), heat release per cycle (J) and exhaust pressure (Pa).
+
+        At speed omega (rad/s) and load in [0, 1]: the full-load intake pressure is
+        ``p_b = p_intake_wot + (p_boost_full - p_intake_wot) boost_ratio(rpm)``; the
+        intake pressure goes linearly from p_intake_motored (load 0) to p_b (load 1);
+        the heat release is ``load heat_release_full p_b / p_boost_full`` (fuel follows
+        the trapped air at a fixed air-fuel ratio); the exhaust back pressure rises from
+        p_exhaust by ``load (p_exhaust_full - p_exhaust) p_b / p_boost_full``.
+        """
+        load = np.asarray(load, dtype=float)
+        rel = (self.p_wot + (self.p_boost_full - self.p_wot) * self.boost_ratio(
+            np.asarray(omega, dtype=float) * (30.0 / np.pi))) / self.p_boost_full
+        p_int = self.p_int0 + load * (rel * self.p_boost_full - self.p_int0)
+        return p_int, load * self.q_full * rel, self.p_exh0 + load * self.dp_exh * rel
+
+    def _pressure(self, angle: np.ndarray, weights: tuple[np.ndarray, ...]) -> np.ndarray:
+        """Pressure, Pa, at cycle angle (rad, any real value): sum of weights x unit traces."""
         u = angle * self._inv_h
         uf = np.floor(u)
         u -= uf
         i = uf.astype(np.intp)
         i &= N_NODES - 1
-        i += cyl * N_NODES
         c = self._coef.take(i, axis=1)
-        k3, k2, k1, k0 = (c[j] + load * c[j + 4] for j in range(4))
+        wa, wb, wc = weights
+        k3, k2, k1, k0 = (wa * c[j] + wb * c[j + 4] + wc * c[j + 8] for j in range(4))
         return ((k3 * u + k2) * u + k1) * u + k0
 
-    def pressure(self, cycle_angle: ArrayLike, load: ArrayLike, cylinder: int = 0) -> np.ndarray:
-        """Cylinder pressure, Pa abs, at cycle angle (rad, 0 = firing TDC) and load in [0, 1]."""
+    def pressure(self, cycle_angle: ArrayLike, load: ArrayLike, cylinder: int = 0,
+                 rpm: ArrayLike = 1900.0) -> np.ndarray:
+        """Cylinder pressure, Pa abs, at cycle angle (rad, 0 = firing TDC), load in [0, 1]
+        and speed (rpm; the engine map's boost and fuelling depend on it)."""
+        p_int, q, p_exh = self.operating_point(np.asarray(rpm) * (np.pi / 30.0), load)
         return self._pressure(np.asarray(cycle_angle, dtype=float),
-                              np.asarray(load, dtype=float), np.intp(cylinder))
+                              (p_int, q * self.scale[cylinder], p_exh))
 
     # --- forces -----------------------------------------------------------------------------
     def pin_forces(
@@ -171,7 +208,8 @@ class EngineExcitation:
         firing TDC), speed omega (rad/s), acceleration omega_dot (rad/s^2), load in [0, 1]."""
         th, om, omd, ld = (np.asarray(v, dtype=float) for v in (theta, omega, omega_dot, load))
         pin = th[..., None] - self.offsets
-        p = self._pressure(pin, ld[..., None], _CYL)
+        p_int, q, p_exh = (np.asarray(v)[..., None] for v in self.operating_point(om, ld))
+        p = self._pressure(pin, (p_int, q * self.scale, p_exh))
         ang = th[..., None] if self._same_pin else pin
         s, c = np.sin(ang), np.cos(ang)
         sb = self.lam * s
@@ -194,15 +232,21 @@ class EngineExcitation:
         theta = np.arange(5760) * (FOUR_PI / 5760)
         return float(np.mean(self.indicated_torque(theta, rpm * np.pi / 30.0, 0.0, load)))
 
-    def friction_torque(self) -> float:
-        """Friction torque, N m: friction_mep * displacement / (4 pi)."""
-        return self.fmep * self.displacement / FOUR_PI
+    def friction_mep(self, rpm: ArrayLike) -> np.ndarray:
+        """Friction mean effective pressure, Pa: f0 + f1 (N/1000) + f2 (N/1000)^2."""
+        f0, f1, f2 = self._fmep
+        k = np.asarray(rpm, dtype=float) / 1e3
+        return f0 + f1 * k + f2 * k * k
+
+    def friction_torque(self, rpm: ArrayLike) -> np.ndarray:
+        """Mean friction torque, N m, at speed (rpm): friction_mep * displacement / (4 pi)."""
+        return self.friction_mep(rpm) * (self.displacement / FOUR_PI)
 
     def brake_torque(self, rpm: float, load: float) -> float:
         """Mean brake torque, N m: mean indicated (net, incl. pumping) minus friction."""
-        return self.mean_indicated_torque(rpm, load) - self.friction_torque()
+        return self.mean_indicated_torque(rpm, load) - float(self.friction_torque(rpm))
 
-    def peak_pressure(self, load: float) -> float:
-        """Highest cylinder pressure of either cylinder over the cycle, Pa."""
+    def peak_pressure(self, load: float, rpm: float = 1900.0) -> float:
+        """Highest cylinder pressure of either cylinder over the cycle at (load, rpm), Pa."""
         phi = np.radians(np.arange(0.0, 720.0, 0.01))
-        return float(max(self.pressure(phi, load, k).max() for k in (0, 1)))
+        return float(max(self.pressure(phi, load, k, rpm).max() for k in (0, 1)))

@@ -11,12 +11,17 @@ the eigenvalues of Phi are ``exp(lambda h)`` of the continuous system.
 
 The recursion runs in modal coordinates of A: per eigenvalue (conjugate pairs
 computed once) a short FIR over the load grid and one ``scipy.signal.lfilter``
-pass with pole ``exp(lambda h)``. Defective systems (a free-free rigid mode)
-fall back to the direct recursion ``x <- Phi x + g``.
+pass with pole ``exp(lambda h)``. The FIR taps are scalar functions of each
+eigenvalue, ``int_0^h exp(lambda (h - s)) (s/h)^p ds = h p! phi_{p+1}(lambda h)``
+(the phi-functions of exponential integrators), so setting up a new speed's
+matrices costs one 2n x 2n eigendecomposition (~0.2 ms), not an augmented
+matrix exponential. Defective systems (a free-free rigid mode) fall back to the
+direct recursion ``x <- Phi x + g`` with Van Loan's integrals.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -32,8 +37,9 @@ HOLDS = {
 DEFAULT_HOLD = (2, 6)
 
 
-def _lagrange_coefficients(nodes: np.ndarray) -> np.ndarray:
-    """c[j, p]: Lagrange basis polynomial j on ``nodes`` as sum_p c[j, p] tau^p."""
+@functools.lru_cache(maxsize=8)
+def _lagrange_table(nodes: tuple[float, ...]) -> np.ndarray:
+    """c[j, p]: Lagrange basis polynomial j on ``nodes`` as sum_p c[j, p] tau^p (cached)."""
     coeffs = np.zeros((len(nodes), len(nodes)))
     for j, xj in enumerate(nodes):
         poly = np.poly1d([1.0])
@@ -41,7 +47,44 @@ def _lagrange_coefficients(nodes: np.ndarray) -> np.ndarray:
             if xm != xj:
                 poly *= np.poly1d([1.0, -xm]) / (xj - xm)
         coeffs[j] = poly.coeffs[::-1]
+    coeffs.setflags(write=False)
     return coeffs
+
+
+def _lagrange_coefficients(nodes: np.ndarray) -> np.ndarray:
+    """c[j, p]: Lagrange basis polynomial j on ``nodes`` as sum_p c[j, p] tau^p."""
+    return _lagrange_table(tuple(float(x) for x in nodes))
+
+
+def phi_functions(z: np.ndarray, kmax: int) -> np.ndarray:
+    """phi_k(z) = sum_{i >= 0} z^i / (i + k)! for k = 0..kmax, elementwise.
+
+    ``phi_0 = exp(z)`` and ``phi_k = 1/k! + z phi_{k+1}``. For |z| < 4 the
+    Taylor series gives phi_kmax and the downward recurrence the rest (errors
+    shrink by |z| / (k + 1) per step); above it the upward recurrence
+    ``phi_{k+1} = (phi_k - 1/k!) / z`` from exp(z) (error growth
+    kmax! / |z|^kmax < 1). Returns shape (kmax + 1,) + z.shape, complex.
+    """
+    z = np.asarray(z, dtype=complex)
+    out = np.empty((kmax + 1,) + z.shape, dtype=complex)
+    small = np.abs(z) < 4.0
+    zs = z[small]
+    acc = np.ones_like(zs)
+    for i in range(47, 0, -1):  # Horner for sum_i z^i / (i + kmax)!; 4^48 / 48! ~ 1e-32
+        acc = acc * zs / (i + kmax) + 1.0
+    acc /= math.factorial(kmax)
+    out[kmax][small] = acc
+    for k in range(kmax - 1, -1, -1):
+        acc = 1.0 / math.factorial(k) + zs * acc
+        out[k][small] = acc
+    zl = z[~small]
+    if zl.size:
+        val = np.exp(zl)
+        out[0][~small] = val
+        for k in range(kmax):
+            val = (val - 1.0 / math.factorial(k)) / zl
+            out[k + 1][~small] = val
+    return out
 
 
 def hold_integrals(a: np.ndarray, b: np.ndarray, h: float, order: int) -> list[np.ndarray]:
@@ -85,13 +128,35 @@ class BlockIntegrator:
         a = np.block([[np.zeros((n, n)), np.eye(n)], [-minv @ K, -minv @ C]])
         b = np.vstack([np.zeros((n, n)), minv])
         self.A, self.B = a, b
-        self.Phi = linalg.expm(a * self.h)
-        f = hold_integrals(a, b, self.h, len(nodes) - 1)
-        lag = _lagrange_coefficients(np.asarray(nodes, float) / self.substeps)
-        self.Gamma = [sum(lag[j, p] * f[p] for p in range(len(nodes))) for j in range(len(nodes))]
-        self.Gamma_sum = f[0]  # int_0^h expm(A (h - s)) B ds: a load constant over the step
+        self._lag = _lagrange_coefficients(np.asarray(nodes, float) / self.substeps)
+        self._direct: tuple | None = None
         self.x = np.zeros(2 * n)
         self._modal = self._setup_modal(a, b)
+
+    def _direct_matrices(self) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
+        """(Phi, Gamma_j, Gamma_sum) by Van Loan's augmented exponential, computed once."""
+        if self._direct is None:
+            order = self._lag.shape[0] - 1
+            f = hold_integrals(self.A, self.B, self.h, order)
+            gamma = [sum(self._lag[j, p] * f[p] for p in range(order + 1))
+                     for j in range(order + 1)]
+            self._direct = (linalg.expm(self.A * self.h), gamma, f[0])
+        return self._direct
+
+    @property
+    def Phi(self) -> np.ndarray:
+        """State transition over one step, expm(A h), (2n, 2n)."""
+        return self._direct_matrices()[0]
+
+    @property
+    def Gamma(self) -> list[np.ndarray]:
+        """Input matrices (2n, n) of the hold's load nodes, one per node."""
+        return self._direct_matrices()[1]
+
+    @property
+    def Gamma_sum(self) -> np.ndarray:
+        """int_0^h expm(A (h - s)) B ds, (2n, n): a load constant over the step."""
+        return self._direct_matrices()[2]
 
     def load_rows(self, nsteps: int) -> int:
         """Rows of the load grid :meth:`step` needs for ``nsteps`` samples."""
@@ -100,9 +165,10 @@ class BlockIntegrator:
     def _setup_modal(self, a: np.ndarray, b: np.ndarray) -> bool:
         """Prepare the modal recursion; False when A is not safely diagonalisable.
 
-        In modal coordinates ``V^-1 Gamma_j = diag(g_j) V^-1 B`` (the hold
-        integrals are scalar functions of each eigenvalue), so each mode is an
-        FIR ``g_j`` over the load grid followed by the pole ``exp(lambda h)``.
+        In modal coordinates ``V^-1 Gamma_j = diag(g_j) V^-1 B`` with the scalar
+        hold integrals ``g_j(lambda) = sum_p lag[j, p] h p! phi_{p+1}(lambda h)``, so
+        each mode is an FIR ``g_j`` over the load grid followed by the pole
+        ``exp(lambda h)``.
         """
         lam, vec = linalg.eig(a)
         if np.linalg.cond(vec) > 1e8:  # defective (e.g. free-free rigid mode)
@@ -112,15 +178,16 @@ class BlockIntegrator:
         upper, real = lam.imag > tol, np.abs(lam.imag) <= tol
         sel = upper | real
         vinv_b = (vinv @ b)[sel]
-        gains = np.stack([(vinv @ g)[sel] for g in self.Gamma])  # (nodes, modes, n)
-        pivot = np.abs(vinv_b).argmax(axis=1)
-        rows = np.arange(vinv_b.shape[0])
-        g = gains[:, rows, pivot] / vinv_b[rows, pivot]  # (nodes, modes)
-        if not np.allclose(gains, g[:, :, None] * vinv_b[None], rtol=1e-8,
-                           atol=1e-14 * np.abs(gains).max()):
-            return False
+        lam_sel = lam[sel]
+        order = self._lag.shape[0] - 1
+        phis = phi_functions(lam_sel * self.h, order + 1)  # (order + 2, modes)
+        f = np.stack([self.h * math.factorial(p) * phis[p + 1] for p in range(order + 1)])
+        g = self._lag @ f  # (nodes, modes)
+        self._lam = lam_sel
+        self._vinv_b = vinv_b
+        self._g_sum = f[0]  # a load constant over the whole step
         weight = np.where(upper, 2.0, 1.0)[sel]
-        self._pole = np.exp(lam[sel] * self.h)
+        self._pole = np.exp(lam_sel * self.h)
         self._power_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._fir = g  # (nodes, modes)
         # Hold and modal projection folded into one real matrix per node: the modal
@@ -154,11 +221,12 @@ class BlockIntegrator:
         nsteps, rem = divmod(loads.shape[0] - extra, self.substeps)
         if nsteps < 1 or rem or loads.shape[1] != self.ndof:
             raise ValueError(f"loads must be (load_rows(N), {self.ndof}) with N >= 1")
-        direct = self._exact_inputs(nsteps, step_loads, switches)
         if self._modal:
-            x = self._step_modal(loads, nsteps, direct)
+            x = self._step_modal(loads, nsteps, self._modal_exact_inputs(
+                nsteps, step_loads, switches))
         else:
-            x = self._step_direct(loads, nsteps, direct)
+            x = self._step_direct(loads, nsteps, self._exact_inputs(nsteps, step_loads,
+                                                                    switches))
         self.x = x[-1].copy()
         return x[:, :self.ndof], x[:, self.ndof:]
 
@@ -173,6 +241,22 @@ class BlockIntegrator:
             g[k] += hold_integrals(self.A, self.B, tau, 0)[0] @ np.asarray(df, dtype=float)
         return g
 
+    def _modal_exact_inputs(self, nsteps: int, step_loads, switches) -> np.ndarray | None:
+        """Modal increments (N, modes) of the piecewise-constant loads, or None.
+
+        A constant load F switched on tau s before a step's end adds
+        ``tau phi_1(lambda tau) V^-1 B F`` to each mode.
+        """
+        if step_loads is None and not switches:
+            return None
+        w = np.zeros((nsteps, self._pole.size), dtype=complex)
+        if step_loads is not None:
+            w += (np.asarray(step_loads, dtype=float) @ self._vinv_b.T) * self._g_sum
+        for k, tau, df in switches:
+            gain = tau * phi_functions(self._lam * tau, 1)[1]
+            w[k] += gain * (self._vinv_b @ np.asarray(df, dtype=float))
+        return w
+
     def _taps(self, rows: np.ndarray, nsteps: int):
         """Yield (node j, rows at node j of every step) on the load grid."""
         s = self.substeps
@@ -185,7 +269,7 @@ class BlockIntegrator:
         wr = sum(rows @ self._W[j] for j, rows in self._taps(loads, nsteps))
         w = wr[:, :nm] + 1j * wr[:, nm:]  # modal input of every step
         if direct is not None:
-            w = w + direct @ self._Vinv.T
+            w = w + direct
         z = self._recursion(w, self._Vinv @ self.x)
         return np.hstack([z.real, z.imag]) @ self._out
 

@@ -1,8 +1,10 @@
 """Modal analysis of an assembled :class:`~crank_sim.model.CrankModel`.
 
-Undamped natural frequencies come from the symmetric problem ``K phi = w^2 M phi``;
-damped modes (frequency, damping ratio, shape) from the eigenvalues of the
-first-order system, so they include the damper and driveline damping.
+Undamped natural frequencies come from the symmetric problem ``K phi = w^2 M phi``
+(at rest) or, at crank speed Omega, from the undamped gyroscopic system
+``M q'' + Omega G q' + (K - Omega^2 Kc) q = 0``; damped modes (frequency, damping
+ratio, shape) from the eigenvalues of the first-order system at that speed, so
+they include the damper, coupling and dyno-controller damping.
 """
 
 from __future__ import annotations
@@ -15,10 +17,26 @@ from scipy import linalg
 from crank_sim.model import CrankModel
 
 
-def natural_frequencies(model: CrankModel) -> np.ndarray:
-    """Undamped natural frequencies in Hz, ascending (rigid modes give 0)."""
-    w2 = linalg.eigh(model.K, model.M, eigvals_only=True)
-    return np.sqrt(np.clip(w2, 0.0, None)) / (2.0 * np.pi)
+def natural_frequencies(model: CrankModel, omega: float = 0.0) -> np.ndarray:
+    """Undamped natural frequencies in Hz, ascending (rigid modes give 0).
+
+    ``omega`` is the crank speed in rad/s: the speed terms (gyroscopic ``omega G``,
+    spin softening ``omega^2 Kc``) are included; C is left out.
+    """
+    M, _, K = model.at_speed(omega)
+    if omega == 0.0 or not np.any(model.G):
+        w2 = linalg.eigh(K, M, eigvals_only=True)
+        return np.sqrt(np.clip(w2, 0.0, None)) / (2.0 * np.pi)
+    lam = linalg.eigvals(_first_order(M, omega * model.G, K))
+    w = np.sort(np.abs(lam))[::2]  # conjugate pairs +-i w
+    return w / (2.0 * np.pi)
+
+
+def _first_order(m: np.ndarray, c: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """State matrix of ``m q'' + c q' + k q = 0`` in x = (q, q')."""
+    n = m.shape[0]
+    minv = linalg.inv(m)
+    return np.block([[np.zeros((n, n)), np.eye(n)], [-minv @ k, -minv @ c]])
 
 
 @dataclass(frozen=True)
@@ -44,17 +62,17 @@ class Mode:
         return dofs[int(np.argmax(self.energy_fraction))]
 
 
-def damped_modes(model: CrankModel, include_static: bool = False) -> list[Mode]:
-    """Modes of ``M q'' + C q' + K q = 0``, sorted by frequency.
+def damped_modes(model: CrankModel, include_static: bool = False, omega: float = 0.0
+                 ) -> list[Mode]:
+    """Modes of ``M q'' + (C + omega G) q' + (K - omega^2 Kc) q = 0``, sorted by frequency.
 
-    One entry per oscillatory conjugate pair and per real (overdamped) root.
-    Zero roots (rigid rotation, free ring of a viscous damper) are dropped
-    unless ``include_static``.
+    ``omega``: crank speed in rad/s (0: the matrices at rest). One entry per
+    oscillatory conjugate pair and per real (overdamped) root. Zero roots (rigid
+    rotation, free ring of a viscous damper) are dropped unless ``include_static``.
     """
-    n, m, c, k = model.ndof, model.M, model.C, model.K
-    minv = linalg.inv(m)
-    a = np.block([[np.zeros((n, n)), np.eye(n)], [-minv @ k, -minv @ c]])
-    lam, vec = linalg.eig(a)
+    n = model.ndof
+    m, c, k = model.at_speed(omega)
+    lam, vec = linalg.eig(_first_order(m, c, k))
     scale = max(1.0, np.abs(lam).max())
     modes = []
     for i in np.argsort(np.abs(lam)):

@@ -5,11 +5,14 @@ tangential bending of the two cranks (m), ``phi_L, phi_P`` torsion of the
 flywheel- and pulley-side stations (rad, deviations from the nominal angle
 theta), then one angle per damper ring (``phi_TVD``, ``phi_TVD2``).
 
-The equations are ``M q'' + C q' + K q = Q(t)``; the shaft stiffness is
-``T' K_s T`` with ``s = (u_n1, u_n2, u_t1, u_t2, phi_L - phi_P)`` (paper eq. 2),
-and the mass matrix carries the inertial coupling ``m_w R`` between ``phi_L``
-and each ``u_t`` (docs/model.md). Assembly is separate from analysis
-(:mod:`crank_sim.modal`) and from time integration.
+At crank speed Omega the equations are
+``M q'' + (C + Omega G) q' + (K - Omega^2 Kc) q = Q(t)`` (docs/model.md,
+"Speed-dependent terms"); the shaft stiffness is ``T' K_s T`` with
+``s = (u_n1, u_n2, u_t1, u_t2, phi_L - phi_P)`` (paper eq. 2), and the mass
+matrix carries the inertial coupling ``m_w R`` between ``phi_L`` and each
+``u_t``. On the ``dyno`` boundary a last coordinate ``phi_D`` is the
+dynamometer rotor's deviation from the speed set point. Assembly is separate
+from analysis (:mod:`crank_sim.modal`) and from time integration.
 """
 
 from __future__ import annotations
@@ -18,13 +21,15 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import linalg
+from scipy.sparse.csgraph import connected_components
 
 from crank_sim.faults import apply_model_faults
-from crank_sim.parameters import DAMPER_TYPES, ParameterError, Parameters
+from crank_sim.parameters import DAMPER_TYPES, SPEED_TERMS, ParameterError, Parameters
 
 SHAFT_DOFS = ("u_n1", "u_n2", "phi_L", "u_t1", "u_t2", "phi_P")
 RING_DOFS = {"none": (), "rubber": ("phi_TVD",), "viscous": ("phi_TVD",),
              "wideband": ("phi_TVD", "phi_TVD2")}
+DYNO_DOF = "phi_D"
 UNITS = {"u": "m", "phi": "rad"}
 
 _RADIAL_KEYS = ("k_nn11", "k_nn12", "k_nn22")
@@ -38,16 +43,22 @@ def dof_unit(name: str) -> str:
 
 @dataclass(frozen=True)
 class CrankModel:
-    """An assembled linear model ``M q'' + C q' + K q = Q``.
+    """An assembled linear model ``M q'' + (C + Omega G) q' + (K - Omega^2 Kc) q = Q``.
 
     Attributes:
         dofs: coordinate names in matrix order.
-        M, C, K: (n, n) mass [kg, kg m, kg m^2], damping and stiffness matrices.
+        M, C, K: (n, n) mass [kg, kg m, kg m^2], damping and stiffness matrices at
+            rest (Omega = 0).
+        G: (n, n) skew-symmetric gyroscopic matrix per unit speed [kg, kg m]; the
+            damping at speed Omega (rad/s) is ``C + Omega G``.
+        Kc: (n, n) spin-softening matrix [kg]; the stiffness at speed is
+            ``K - Omega^2 Kc``.
         rigid: (n,) rigid-rotation vector (1 on every angle, 0 on bending); a
             nominal angular acceleration a gives the inertial load ``-a M rigid``.
-        boundary: 'driveline' (flywheel tied to the dyno) or 'free'.
+        boundary: 'dyno', 'driveline' or 'free'.
         coupling: whether the bending-torsional coupling terms are present.
         damper: damper type.
+        speed_terms: 'paper', 'full' or 'none' (which terms G and Kc hold).
     """
 
     dofs: tuple[str, ...]
@@ -58,10 +69,22 @@ class CrankModel:
     boundary: str
     coupling: bool
     damper: str
+    G: np.ndarray
+    Kc: np.ndarray
+    speed_terms: str = "none"
 
     @property
     def ndof(self) -> int:
         return len(self.dofs)
+
+    @property
+    def speed_dependent(self) -> bool:
+        """True when G or Kc is non-zero (the matrices change with speed)."""
+        return bool(np.any(self.G) or np.any(self.Kc))
+
+    def at_speed(self, omega: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M, C + omega G, K - omega^2 Kc) at crank speed ``omega`` (rad/s)."""
+        return self.M, self.C + omega * self.G, self.K - omega * omega * self.Kc
 
     def index(self, name: str) -> int:
         return self.dofs.index(name)
@@ -122,13 +145,22 @@ def modal_damping_matrix(m: np.ndarray, k: np.ndarray, zeta: float) -> np.ndarra
 
     For one ratio in all modes this is the matrix function
     ``2 zeta M sqrt(M^-1 K)``, independent of how repeated modes are chosen;
-    zero-frequency (rigid) modes get no damping.
+    zero-frequency (rigid) modes get no damping. Computed per block of
+    coordinates that M and K do not connect, so uncoupled parts stay exactly
+    uncoupled (no round-off leaking between them).
     """
-    w2, phi = linalg.eigh(k, m)  # phi' M phi = I
-    w = np.sqrt(np.clip(w2, 0.0, None))
-    mp = m @ phi
-    c = mp @ np.diag(2.0 * zeta * w) @ mp.T
-    return 0.5 * (c + c.T)
+    n = m.shape[0]
+    c = np.zeros((n, n))
+    _, labels = connected_components((np.abs(m) + np.abs(k)) > 0.0, directed=False)
+    for label in np.unique(labels):
+        idx = np.flatnonzero(labels == label)
+        mb, kb = m[np.ix_(idx, idx)], k[np.ix_(idx, idx)]
+        w2, phi = linalg.eigh(kb, mb)  # phi' M phi = I
+        w = np.sqrt(np.clip(w2, 0.0, None))
+        mp = mb @ phi
+        cb = mp @ np.diag(2.0 * zeta * w) @ mp.T
+        c[np.ix_(idx, idx)] = 0.5 * (cb + cb.T)
+    return c
 
 
 def _tie(mat: np.ndarray, i: int, j: int, value: float) -> None:
@@ -139,21 +171,61 @@ def _tie(mat: np.ndarray, i: int, j: int, value: float) -> None:
     mat[j, i] -= value
 
 
+def speed_matrices(dofs: tuple[str, ...], m_w: float, r: float, coupling: bool,
+                   speed_terms: str) -> tuple[np.ndarray, np.ndarray]:
+    """Gyroscopic G and spin-softening Kc (docs/model.md "Speed-dependent terms").
+
+    From the kinetic energy of the pin mass ``m_w`` at radius ``r`` (m) expanded
+    about steady rotation: ``paper`` keeps the pair ``G[u_n,i, phi_L] = -2 m_w r``,
+    ``G[phi_L, u_n,i] = +2 m_w r`` (none without ``coupling``); ``full`` adds the
+    rotating-frame Coriolis pair ``G[u_n,i, u_t,i] = -2 m_w``, ``G[u_t,i, u_n,i] =
+    +2 m_w`` and ``Kc = m_w`` on every bending coordinate. Returns (n, n) arrays.
+    """
+    if speed_terms not in SPEED_TERMS:
+        raise ParameterError(
+            f"speed_terms '{speed_terms}' unknown; allowed one of {', '.join(SPEED_TERMS)}")
+    n = len(dofs)
+    G, Kc = np.zeros((n, n)), np.zeros((n, n))
+    if speed_terms == "none":
+        return G, Kc
+    iL = dofs.index("phi_L")
+    for un, ut in (("u_n1", "u_t1"), ("u_n2", "u_t2")):
+        i, j = dofs.index(un), dofs.index(ut)
+        if coupling:
+            G[i, iL], G[iL, i] = -2.0 * m_w * r, 2.0 * m_w * r
+        if speed_terms == "full":
+            G[i, j], G[j, i] = -2.0 * m_w, 2.0 * m_w
+            Kc[i, i] = Kc[j, j] = m_w
+    return G, Kc
+
+
+def check_mass_matrix(M: np.ndarray, dofs: tuple[str, ...]) -> None:
+    """Raise ParameterError if M is not positive definite (e.g. a negative inertia)."""
+    try:
+        np.linalg.cholesky(M)
+    except np.linalg.LinAlgError:
+        bad = [d for d, v in zip(dofs, np.diag(M), strict=True) if not v > 0.0]
+        raise ParameterError(
+            "mass matrix M is not positive definite; check the inertias and masses "
+            f"({', '.join(bad) or 'm_w, R, I_kL: m_w R^2 coupling too large'})") from None
+
+
 def assemble(
     p: Parameters, *, coupling: bool | None = None, damper: str | None = None,
-    boundary: str | None = None,
+    boundary: str | None = None, speed_terms: str | None = None,
 ) -> CrankModel:
     """Assemble the crankshaft model from parameters.
 
-    ``coupling``, ``damper`` and ``boundary`` override the parameter values
-    ``coupling``, ``damper`` and ``boundary``. Raises ParameterError naming the
-    keys when the configuration is not physical. Model-side faults
+    ``coupling``, ``damper``, ``boundary`` and ``speed_terms`` override the
+    parameter values of the same names. Raises ParameterError naming the keys
+    when the configuration is not physical. Model-side faults
     (:func:`crank_sim.faults.apply_model_faults`) are applied first.
     """
     p = apply_model_faults(p)
     coupling = bool(p["coupling"]) if coupling is None else coupling
     damper = p["damper"] if damper is None else damper
     boundary = p["boundary"] if boundary is None else boundary
+    speed_terms = p["speed_terms"] if speed_terms is None else speed_terms
     if damper not in DAMPER_TYPES:
         raise ParameterError(f"damper '{damper}' unknown; allowed one of {', '.join(DAMPER_TYPES)}")
     values = np.array([v for v in p.values.values() if isinstance(v, float)])
@@ -164,7 +236,7 @@ def assemble(
     k_s = shaft_stiffness_matrix(p, coupling)
     check_shaft_stiffness(k_s)
     rings = RING_DOFS[damper]
-    dofs = SHAFT_DOFS + rings
+    dofs = SHAFT_DOFS + rings + ((DYNO_DOF,) if boundary == "dyno" else ())
     n = len(dofs)
     iL, iP = dofs.index("phi_L"), dofs.index("phi_P")
 
@@ -197,14 +269,28 @@ def assemble(
         _tie(K, i, iP, k_ring)
         _tie(C, i, iP, c_ring)
 
-    if boundary == "driveline":
+    if boundary in ("driveline", "dyno"):
         if p["k_d"] <= 0.0:
             raise ParameterError(
-                "k_d = 0 with boundary 'driveline' leaves the crankshaft free to drift away "
+                f"k_d = 0 with boundary '{boundary}' leaves the crankshaft free to drift away "
                 "from the dynamometer; set k_d > 0 (allowed (0, 1e+09] N m/rad) or use "
                 "boundary 'free'")
+    if boundary == "driveline":  # coupling to a rigidly speed-held ground
         K[iL, iL] += p["k_d"]
         C[iL, iL] += p["c_d"]
+    elif boundary == "dyno":  # coupling to the dyno rotor, PI = spring + damper to the set point
+        if p["dyno_ki"] <= 0.0:
+            raise ParameterError(
+                "dyno_ki = 0 with boundary 'dyno' lets the dyno drift from its set point; "
+                "set dyno_ki > 0 (allowed (0, 1e+09] N m/rad)")
+        iD = dofs.index(DYNO_DOF)
+        M[iD, iD] = p["I_dyno"]
+        _tie(K, iL, iD, p["k_d"])
+        _tie(C, iL, iD, p["c_d"])
+        K[iD, iD] += p["dyno_ki"]
+        C[iD, iD] += p["dyno_kp"]
+    check_mass_matrix(M, dofs)
 
+    G, Kc = speed_matrices(dofs, m_w, r, coupling, speed_terms)
     rigid = np.array([1.0 if d.startswith("phi") else 0.0 for d in dofs])
-    return CrankModel(dofs, M, C, K, rigid, boundary, coupling, damper)
+    return CrankModel(dofs, M, C, K, rigid, boundary, coupling, damper, G, Kc, speed_terms)

@@ -19,7 +19,8 @@ import yaml
 from crank_sim.profiles import PROFILES
 
 DAMPER_TYPES = ("none", "rubber", "wideband", "viscous")
-BOUNDARIES = ("driveline", "free")
+BOUNDARIES = ("dyno", "driveline", "free")
+SPEED_TERMS = ("paper", "full", "none")
 DAMPING_MODELS = ("modal", "rayleigh")
 NODE_NAME = "crank_sim"
 
@@ -129,25 +130,38 @@ def _p(name, default, unit, lo, hi, description, group="model", runtime=True) ->
 
 PARAMETERS: tuple[ParamSpec, ...] = (
     # --- crank train inertia (docs/model.md symbols) ---
-    _p("m_w", 1.2, "kg", 1e-3, 100.0, "equivalent rotating mass at each crank pin"),
+    _p("m_w", 1.2, "kg", 1e-3, 100.0,
+       "equivalent (modal) bending mass at each crank pin; in M, G and Kc, not the unbalance"),
     _p("R", 0.043, "m", 1e-3, 1.0, "crank radius (half the stroke)"),
-    _p("I_kL", 0.075, "kg m^2", 1e-5, 10.0,
+    _p("I_kL", 0.12, "kg m^2", 1e-5, 10.0,
        "inertia of the flywheel-side station (flywheel + rear crank share)"),
     _p("I_kP", 6.0e-3, "kg m^2", 1e-6, 10.0,
        "inertia of the pulley-side station (pulley, hub, gear, front crank share)"),
     # --- shaft stiffness K_s (paper eq. 2) ---
-    _p("k_nn11", 3.0e8, "N/m", 1.0, 1e12, "radial bending stiffness of crank 1"),
-    _p("k_nn12", 6.0e7, "N/m", 0.0, 1e12, "radial bending cross stiffness (enters as -k_nn12)"),
-    _p("k_nn22", 3.0e8, "N/m", 1.0, 1e12, "radial bending stiffness of crank 2"),
-    _p("k_tt11", 1.2e8, "N/m", 1.0, 1e12, "tangential bending stiffness of crank 1"),
-    _p("k_tt12", 2.0e7, "N/m", 0.0, 1e12,
-       "tangential bending cross stiffness (enters as -k_tt12)"),
-    _p("k_tt22", 1.2e8, "N/m", 1.0, 1e12, "tangential bending stiffness of crank 2"),
-    _p("k_t1th", 1.0e6, "N/rad", -1e12, 1e12, "bending-torsion coupling, crank 1 tangential"),
-    _p("k_t2th", 1.0e6, "N/rad", -1e12, 1e12, "bending-torsion coupling, crank 2 tangential"),
+    _p("k_nn11", 1.7e9, "N/m", 1.0, 1e12, "radial bending stiffness of crank 1"),
+    _p("k_nn12", -3.4e8, "N/m", -1e12, 1e12,
+       "radial bending cross stiffness (enters K_s as -k_nn12; negative: the pins deflect "
+       "in opposite senses)"),
+    _p("k_nn22", 1.7e9, "N/m", 1.0, 1e12, "radial bending stiffness of crank 2"),
+    _p("k_tt11", 8.0e8, "N/m", 1.0, 1e12, "tangential bending stiffness of crank 1"),
+    _p("k_tt12", -1.2e8, "N/m", -1e12, 1e12,
+       "tangential bending cross stiffness (enters K_s as -k_tt12)"),
+    _p("k_tt22", 8.0e8, "N/m", 1.0, 1e12, "tangential bending stiffness of crank 2"),
+    _p("k_t1th", 3.0e6, "N/rad", -1e12, 1e12, "bending-torsion coupling, crank 1 tangential"),
+    _p("k_t2th", 3.0e6, "N/rad", -1e12, 1e12, "bending-torsion coupling, crank 2 tangential"),
     _p("k_thth", 1.2e5, "N m/rad", 1.0, 1e10, "torsional stiffness between the two stations"),
     _p("coupling", True, "", None, None,
        "bending-torsional coupling on (k_t1th, k_t2th and m_w R terms) or off"),
+    ParamSpec("speed_terms", "paper", "",
+              "speed-dependent terms: paper (gyroscopic u_n - phi_L pair), full (+ Coriolis "
+              "u_n - u_t and spin softening), none (constant matrices)", choices=SPEED_TERMS),
+    # --- rotating unbalance (centrifugal load and bearing forces, not the matrices) ---
+    _p("m_rot", 0.75, "kg", 0.0, 100.0,
+       "rotating mass at the pin radius per crank (conrod big end, pin, web share)"),
+    _p("m_cw", 0.8, "kg", 0.0, 100.0, "counterweight mass per crank, opposite the pin"),
+    _p("r_cw", 0.038, "m", 0.0, 1.0, "radius of the counterweight's centre of mass"),
+    _p("d_journal", 0.048, "m", 1e-3, 1.0,
+       "main journal diameter (shear stress 16 T / (pi d^3) from the twist)"),
     # --- torsional vibration damper ---
     ParamSpec("damper", "rubber", "", "damper type", choices=DAMPER_TYPES, group="damper"),
     _p("I_TVD", 2.0e-3, "kg m^2", 1e-7, 1.0, "damper ring inertia", "damper"),
@@ -164,11 +178,22 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     _p("zeta_s", 0.02, "", 0.0, 0.9, "modal damping ratio of every shaft mode", "damping"),
     _p("rayleigh_alpha", 0.0, "1/s", 0.0, 1e4, "Rayleigh mass coefficient", "damping"),
     _p("rayleigh_beta", 1.0e-5, "s", 0.0, 1.0, "Rayleigh stiffness coefficient", "damping"),
-    ParamSpec("boundary", "driveline", "", "flywheel end boundary",
+    ParamSpec("boundary", "dyno", "",
+              "flywheel end boundary: dyno (coupling to a PI speed-held dynamometer rotor), "
+              "driveline (coupling to a rigidly speed-held ground), free (free-free)",
               choices=BOUNDARIES, group="boundary"),
-    _p("k_d", 5.0e3, "N m/rad", 0.0, 1e9,
-       "driveline stiffness, flywheel to speed-controlled dynamometer", "boundary"),
-    _p("c_d", 4.0, "N m s/rad", 0.0, 1e6, "driveline damping", "boundary"),
+    _p("k_d", 220.0, "N m/rad", 0.0, 1e9,
+       "coupling (cardan shaft + flexible coupling) stiffness, flywheel to dynamometer",
+       "boundary"),
+    _p("c_d", 1.5, "N m s/rad", 0.0, 1e6, "coupling damping", "boundary"),
+    _p("I_dyno", 0.5, "kg m^2", 1e-4, 100.0, "dynamometer rotor inertia (boundary dyno)",
+       "boundary"),
+    _p("dyno_ki", 70.0, "N m/rad", 0.0, 1e9,
+       "dyno speed controller integral gain (acts as a spring to the set-point angle)",
+       "boundary"),
+    _p("dyno_kp", 10.0, "N m s/rad", 0.0, 1e7,
+       "dyno speed controller proportional gain (acts as a damper to the set-point speed)",
+       "boundary"),
     # --- engine (excitation) ---
     _p("bore", 0.0805, "m", 0.01, 1.0, "cylinder bore", "engine"),
     _p("conrod", 0.145, "m", 0.01, 5.0, "connecting rod length (centre to centre)", "engine"),
@@ -189,7 +214,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "blow-down blend from closed-cycle to exhaust pressure", "engine"),
     _p("polytropic_n", 1.32, "", 1.0, 1.67, "polytropic exponent (compression, expansion)",
        "engine"),
-    _p("heat_release_full", 2030.0, "J", 0.0, 1e6,
+    _p("heat_release_full", 2023.0, "J", 0.0, 1e6,
        "apparent heat released per cycle and cylinder at full load", "engine"),
     _p("wiebe_a", 5.0, "", 0.1, 20.0, "Wiebe efficiency parameter a", "engine"),
     _p("wiebe_m", 2.0, "", 0.0, 10.0, "Wiebe form factor m", "engine"),
@@ -199,9 +224,23 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "Wiebe combustion duration dtheta (x_b = 1 - exp(-a) at its end)", "engine"),
     _p("cylinder2_offset", 360.0, "deg", 0.0, 720.0,
        "cylinder 2 firing delay after cylinder 1 (360 deg twin)", "engine"),
-    _p("friction_mep", 1.5e5, "Pa", 0.0, 1e7,
-       "friction mean effective pressure, pumping excluded (for brake torque figures only)",
-       "engine"),
+    _p("p_intake_wot", 0.97e5, "Pa", 1e3, 1e7,
+       "full-load intake pressure without boost (wide open, naturally aspirated)", "engine"),
+    _p("boost_onset_rpm", 600.0, "rpm", 0.0, 20000.0,
+       "speed where the turbocharger starts to build boost at full load", "engine"),
+    _p("boost_full_rpm", 1900.0, "rpm", 1.0, 20000.0,
+       "speed where full boost p_boost_full is reached", "engine"),
+    _p("boost_fade_rpm", 3900.0, "rpm", 0.0, 20000.0,
+       "speed above which the full-load boost is reduced (power limit)", "engine"),
+    _p("boost_fade", 0.17, "1/krpm", 0.0, 10.0,
+       "share of the boost increment lost per 1000 rpm above boost_fade_rpm", "engine"),
+    _p("friction_mep", 0.97e5, "Pa", 0.0, 1e7,
+       "friction mean effective pressure at zero speed (pumping excluded); applied as a "
+       "mean torque at phi_L", "engine"),
+    _p("friction_mep_krpm", 0.15e5, "Pa", 0.0, 1e7,
+       "friction mep rise per 1000 rpm", "engine"),
+    _p("friction_mep_krpm2", 0.05e5, "Pa", 0.0, 1e7,
+       "friction mep rise per (1000 rpm)^2", "engine"),
     # --- run ---
     _p("fs", 20000.0, "Hz", 1000.0, 1e6, "integration and output sample rate", "run",
        runtime=False),

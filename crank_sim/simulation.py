@@ -6,10 +6,17 @@
 
 The generalised load (docs/model.md, linearised) at each sample is::
 
-    Q[u_n,i]  = F_r,i + m_w R Omega^2          (pin radial force + centrifugal)
+    Q[u_n,i]  = F_r,i + U Omega^2              (pin radial force + net unbalance,
+                                                U = m_rot R - m_cw r_cw)
     Q[u_t,i]  = F_t,i                          (pin tangential force)
-    Q[phi_L] += R (F_t,1 + F_t,2)              (gas + inertia torque at the cranks)
+    Q[phi_L] += R (F_t,1 + F_t,2) - T_f        (gas + inertia torque at the cranks,
+                                                minus the mean friction torque)
     Q        -= Omega' M r                     (nominal angular acceleration on a ramp)
+
+The matrices depend on the speed (``C + Omega G``, ``K - Omega^2 Kc``). At
+constant speed the discretisation is exact; on a ramp the block is cut into
+segments over which the speed changes by at most :data:`SPEED_STEP_RPM`, each
+discretised at its mid-segment speed (cached, ~0.4 ms per new speed).
 
 With the ``free`` boundary the integrator runs in the M-orthogonal complement
 of the rigid rotation, which removes the mean torque and the rigid-body drift.
@@ -31,9 +38,20 @@ from crank_sim.progress import ambient as ambient_progress
 from crank_sim.streams import sample_times
 
 RPM = 2.0 * np.pi / 60.0  # rad/s per rpm
+#: Largest speed change (rpm) within one discretisation segment on a ramp; with the
+#: frozen-speed correction (Simulator._integrate) the error is ~1e-7 relative RMS
+#: against DOP853 with the time-varying matrices on 1e3-1e4 rpm/s ramps (test_integrator).
+SPEED_STEP_RPM = 20.0
+#: Shortest segment, s: bounds the re-discretisations (~0.4 ms each) per block on
+#: very steep ramps (> 10000 rpm/s), where the speed step then grows beyond 20 rpm.
+MIN_SEGMENT_S = 2e-3
 #: Parameters the engine excitation depends on (geometry, thermodynamics, misfire).
 EXCITATION_KEYS = tuple(s.name for s in PARAMETERS if s.group in ("engine", "fault")) + ("R",)
 CYCLE = 4.0 * np.pi  # one four-stroke cycle, rad
+#: A coordinate a reconfigured model gains starts where this one is (a ring with its
+#: hub, the dyno rotor with the flywheel).
+_NEW_DOF_SOURCE = {"phi_D": "phi_L"}
+_HISTORY = 3  #: samples kept before a segment for the speed-term correction
 
 
 @dataclass
@@ -53,6 +71,15 @@ class Block:
     def t(self) -> np.ndarray:
         """Sample times in s since the stream epoch."""
         return sample_times(self.first_index, len(self.rpm), self.fs)
+
+    @staticmethod
+    def join(blocks: list[Block]) -> Block:
+        """Consecutive blocks as one."""
+        if len(blocks) == 1:
+            return blocks[0]
+        cat = lambda name: np.concatenate([getattr(b, name) for b in blocks])  # noqa: E731
+        return Block(blocks[0].first_index, blocks[0].fs, *(cat(k) for k in (
+            "q", "qd", "Q", "rpm", "load", "theta")))
 
 
 def _ramp(x0: float, target: float, rate: float, tau: np.ndarray):
@@ -124,17 +151,45 @@ class Simulator:
     def _build(self, p: Parameters) -> None:
         self.model = assemble(p)
         m = self.model
-        if m.boundary == "free":
-            self._P = m.rigid_projector()
-            mats = [self._P.T @ x @ self._P for x in (m.M, m.C, m.K)]
-        else:
-            self._P = None
-            mats = [m.M, m.C, m.K]
-        self.integrator = BlockIntegrator(*mats, self.fs, self.hold)
+        self._P = m.rigid_projector() if m.boundary == "free" else None
+        self._integrators: dict[float, BlockIntegrator] = {}
+        x = self.integrator.x if hasattr(self, "integrator") else None
+        omega = self._past.omega[-1] if hasattr(self, "_past") else float(p["speed_rpm"]) * RPM
+        self.integrator = self._integrator_at(omega)
+        self._omega_s = float(omega) if m.speed_dependent else 0.0
+        if x is not None and x.size == self.integrator.x.size:
+            self.integrator.x = x.copy()
         self._grid_rate = self.fs * self.integrator.substeps  # load grid points per s
         self._mr = m.M @ m.rigid
         i = m.index
         self._idx = (i("u_n1"), i("u_n2"), i("u_t1"), i("u_t2"), i("phi_L"))
+        self._unbalance = p["m_rot"] * p["R"] - p["m_cw"] * p["r_cw"]  # kg m, per crank
+
+    def matrices(self, omega: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M, C, K) the integrator uses at speed omega (rad/s), full coordinates."""
+        return self.model.at_speed(omega if self.model.speed_dependent else 0.0)
+
+    def _integrator_at(self, omega: float) -> BlockIntegrator:
+        """The discretisation at speed omega (rad/s); one for all speeds without speed terms."""
+        key = float(omega) if self.model.speed_dependent else 0.0
+        integ = self._integrators.get(key)
+        if integ is None:
+            mats = self.matrices(key)
+            if self._P is not None:
+                mats = [self._P.T @ x @ self._P for x in mats]
+            integ = BlockIntegrator(*mats, self.fs, self.hold)
+            if len(self._integrators) >= 16:  # a ramp visits each speed once
+                self._integrators.pop(next(iter(self._integrators)))
+            self._integrators[key] = integ
+        return integ
+
+    def _use_integrator(self, omega: float) -> None:
+        """Switch the discretisation to speed omega, carrying the state over."""
+        self._omega_s = float(omega) if self.model.speed_dependent else 0.0
+        integ = self._integrator_at(omega)
+        if integ is not self.integrator:
+            integ.x = self.integrator.x.copy()
+            self.integrator = integ
 
     def reconfigure(self, params: Parameters, cylinder_scale: tuple[float, float] | None = None
                     ) -> None:
@@ -156,7 +211,8 @@ class Simulator:
                 params, fault_cylinder_scale(params, self.cylinder_scale))
         self._build(params)
         new = self.model.dofs
-        src = [old_dofs.index(d) if d in old_dofs else old_dofs.index("phi_P") for d in new]
+        src = [old_dofs.index(d if d in old_dofs else _NEW_DOF_SOURCE.get(d, "phi_P"))
+               for d in new]
         self._set_state(q[src], qd[src])
         self._past_held = np.zeros((self.integrator.lookback + 1, self.model.ndof))
 
@@ -183,6 +239,12 @@ class Simulator:
             r = self.model.rigid
             q, qd = (self._P.T @ (v - r * (self._mr @ v) / (self._mr @ r)) for v in (q, qd))
         self.integrator.set_state(q, qd)
+        self._reset_history()
+
+    def _reset_history(self) -> None:
+        """Samples before the next segment: the current state, held (after a state reset)."""
+        q, qd = self.state()
+        self._history = (np.tile(q, (_HISTORY, 1)), np.tile(qd, (_HISTORY, 1)))
 
     def _set_static_state(self, omega: float, load: float) -> None:
         """Start at the static deflection under the cycle-mean load (no start-up jolt)."""
@@ -190,12 +252,14 @@ class Simulator:
         kin = _Kinematics(theta, np.full_like(theta, omega), np.zeros_like(theta),
                           np.full_like(theta, load))
         q_mean = self.loads(kin).mean(axis=0)
+        k = self.matrices(omega)[2]
         if self._P is not None:  # solve in the complement: (P'KP) y = P'Q
             P = self._P
-            y = np.linalg.lstsq(P.T @ self.model.K @ P, P.T @ q_mean, rcond=None)[0]
+            y = np.linalg.lstsq(P.T @ k @ P, P.T @ q_mean, rcond=None)[0]
             self.integrator.set_state(y, np.zeros_like(y))
+            self._reset_history()
             return
-        q0 = np.linalg.lstsq(self.model.K, q_mean, rcond=None)[0]
+        q0 = np.linalg.lstsq(k, q_mean, rcond=None)[0]
         self._set_state(q0, np.zeros_like(q0))
 
     @property
@@ -218,12 +282,13 @@ class Simulator:
         pins = self.excitation.pin_forces(kin.theta, kin.omega, kin.omega_dot, kin.load)
         n1, n2, t1, t2, phil = self._idx
         Q = -np.outer(kin.omega_dot, self._mr)
-        centrifugal = p["m_w"] * p["R"] * kin.omega**2
+        centrifugal = self._unbalance * kin.omega**2
         Q[:, n1] += pins.radial[:, 0] + centrifugal
         Q[:, n2] += pins.radial[:, 1] + centrifugal
         Q[:, t1] += pins.tangential[:, 0]
         Q[:, t2] += pins.tangential[:, 1]
-        Q[:, phil] += p["R"] * (pins.tangential[:, 0] + pins.tangential[:, 1])
+        Q[:, phil] += p["R"] * (pins.tangential[:, 0] + pins.tangential[:, 1]) - (
+            self.excitation.friction_torque(kin.omega / RPM))
         if self._P is not None:  # the rigid part only drives the speed-controlled rotation
             r = self.model.rigid
             Q -= np.outer(Q @ r, self._mr) / (r @ self._mr)
@@ -263,6 +328,35 @@ class Simulator:
     def advance(self, nsamples: int) -> Block:
         """Simulate the next ``nsamples`` samples and return them as a Block.
 
+        With speed-dependent matrices and a speed ramp, the block is cut into
+        segments of at most :data:`SPEED_STEP_RPM` speed change, each discretised
+        at its mid-segment speed; otherwise it is one segment.
+        """
+        if nsamples < 1:
+            raise ValueError("nsamples must be >= 1")
+        blocks, done = [], 0
+        while done < nsamples:
+            n = self._segment(nsamples - done)
+            blocks.append(self._advance_segment(n))
+            done += n
+        return Block.join(blocks)
+
+    def _segment(self, remaining: int) -> int:
+        """Samples of the next segment; selects the integrator at its mid speed."""
+        w0, target = self._past.omega[-1], self.speed_command * RPM
+        if not self.model.speed_dependent or w0 == target:
+            self._use_integrator(w0)
+            return remaining
+        rate = self.params["max_speed_rate"] * RPM
+        n = max(int(SPEED_STEP_RPM * RPM / rate * self.fs), int(np.ceil(MIN_SEGMENT_S * self.fs)))
+        n = min(remaining, max(1, n))
+        mid, _, _ = _ramp(w0, target, rate, np.array([0.5 * n / self.fs]))
+        self._use_integrator(float(mid[0]))
+        return n
+
+    def _advance_segment(self, nsamples: int) -> Block:
+        """One segment at fixed matrices.
+
         The load is split into a continuous part, interpolated by the integrator's
         hold, and the steps a speed ramp puts into it (Omega' jumps at the ramp's
         start and end), which the integrator takes exactly: no first-order error
@@ -276,7 +370,7 @@ class Simulator:
         if not jumps and not np.any(self._past_held - self._past_held[-1]):
             # No jump near this block: the split part is one constant, which the hold
             # carries exactly, so the plain load gives the same result.
-            return self._finish(nsamples, kin, Q, integ.step(*self._reduced(Q)), None)
+            return self._finish(nsamples, kin, Q, self._integrate(kin, Q), None)
         tau_nodes = np.arange(1, len(future.theta) + 1) / self._grid_rate
         held = np.vstack([self._past_held, np.repeat(self._past_held[-1:], len(tau_nodes), 0)])
         per_step = np.repeat(self._past_held[-1:], nsamples, axis=0)
@@ -293,8 +387,49 @@ class Simulator:
                 tau_sw = (k + 1) * h - tau_e
                 if tau_sw > 1e-15:  # (a jump right at the step's end acts from step k+1)
                     switches.append((k, tau_sw, df))
-        state = integ.step(*self._reduced(Q - held, per_step, switches))
+        state = self._integrate(kin, Q - held, per_step, switches)
         return self._finish(nsamples, kin, Q, state, held)
+
+    def _integrate(self, kin: _Kinematics, loads: np.ndarray, per_step=None, switches=()):
+        """Integrate the segment; on a ramp with speed terms, correct for the frozen speed.
+
+        The integrator holds the matrices at the segment speed Omega_s. The rest of the
+        speed terms, ``-(Omega - Omega_s) G q' + (Omega^2 - Omega_s^2) Kc q``, is a load
+        of the motion itself: it is evaluated from a first pass and the segment is run
+        again with it (one Picard step). Its error is then of second order in the
+        speed change, where a frozen speed alone is of first order (the stiff bending
+        coordinates follow the frozen-speed sawtooth quasi-statically).
+        """
+        integ = self.integrator
+        x0 = integ.x.copy()
+        state = integ.step(*self._reduced(loads, per_step, switches))
+        if self.model.speed_dependent and np.any(kin.omega != self._omega_s):
+            integ.x = x0
+            state = integ.step(*self._reduced(loads + self._speed_residual(kin, state),
+                                              per_step, switches))
+        return state
+
+    def _speed_residual(self, kin: _Kinematics, state) -> np.ndarray:
+        """``-(Omega - Omega_s) G q' + (Omega^2 - Omega_s^2) Kc q`` on the load grid.
+
+        q, q' at the grid's fractional sample positions by 4-point Lagrange
+        interpolation of the last samples before the segment and its first-pass samples.
+        """
+        q, qd = state
+        if self._P is not None:
+            q, qd = q @ self._P.T, qd @ self._P.T
+        hq, hqd = self._history
+        known_q, known_qd = np.vstack([hq, q]), np.vstack([hqd, qd])
+        s, lb = self.integrator.substeps, self.integrator.lookback
+        pos = (np.arange(len(kin.omega)) - lb) / s + (len(hq) - 1)  # rows of known_*
+        i = np.clip(np.floor(pos).astype(int) - 1, 0, len(known_q) - 4)
+        x = pos - i
+        w = np.stack([(x - 1) * (x - 2) * (x - 3) / -6.0, x * (x - 2) * (x - 3) / 2.0,
+                      x * (x - 1) * (x - 3) / -2.0, x * (x - 1) * (x - 2) / 6.0], axis=1)
+        qg = sum(w[:, [j]] * known_q[i + j] for j in range(4))
+        qdg = sum(w[:, [j]] * known_qd[i + j] for j in range(4))
+        m, om, om_s = self.model, kin.omega[:, None], self._omega_s
+        return -(om - om_s) * (qdg @ m.G.T) + (om * om - om_s * om_s) * (qg @ m.Kc.T)
 
     def _reduced(self, loads: np.ndarray, per_step: np.ndarray | None = None,
                  switches: list | tuple = ()) -> tuple:
@@ -311,6 +446,8 @@ class Simulator:
         q, qd = state
         if self._P is not None:
             q, qd = q @ self._P.T, qd @ self._P.T
+        hq, hqd = self._history
+        self._history = (np.vstack([hq, q])[-_HISTORY:], np.vstack([hqd, qd])[-_HISTORY:])
         own = slice(lb + s, lb + s * nsamples + 1, s)  # the samples
         first = self.index + 1
         self.index += nsamples
@@ -338,6 +475,8 @@ class SimulationResult:
     C: np.ndarray
     K: np.ndarray
     wall_time: float
+    G: np.ndarray | None = None
+    Kc: np.ndarray | None = None
 
     @property
     def real_time_factor(self) -> float:
@@ -393,6 +532,8 @@ def simulate(
     wall = time.perf_counter() - start
     m = sim.model
     cat = lambda name: np.concatenate([getattr(b, name) for b in blocks])  # noqa: E731
+    # The matrices at the run's speed (the start speed of a sweep): C + Omega G, K - Omega^2 Kc.
+    M, C, K = sim.matrices(float(params["speed_rpm"]) * RPM)
     return SimulationResult(
         t=cat("t"), epoch_ns=0, fs=sim.fs, dofs=m.dofs, q=cat("q"), qd=cat("qd"), Q=cat("Q"),
-        rpm=cat("rpm"), load=cat("load"), M=m.M, C=m.C, K=m.K, wall_time=wall)
+        rpm=cat("rpm"), load=cat("load"), M=M, C=C, K=K, wall_time=wall, G=m.G, Kc=m.Kc)

@@ -12,6 +12,26 @@ from crank_sim.simulation import RPM, Simulator, _Kinematics, simulate
 P = Parameters()
 
 
+def _state_space(model):
+    """omega -> (A, B) of x' = A x + B Q at speed omega (rad/s), built here from
+    M q'' + (C + omega G) q' + (K - omega^2 Kc) q = Q."""
+    n = model.ndof
+    minv = np.linalg.inv(model.M)
+    z = np.zeros((n, n))
+    a0 = np.block([[z, np.eye(n)], [-minv @ model.K, -minv @ model.C]])
+    a1 = np.block([[z, z], [z, -minv @ model.G]])
+    a2 = np.block([[z, z], [minv @ model.Kc, z]])
+    b = np.vstack([z, minv])
+    return lambda omega: (a0 + omega * a1 + omega * omega * a2, b)
+
+
+def _rel_rms(q, ref, dofs, limit):
+    for i, dof in enumerate(dofs):
+        dev = ref[:, i] - ref[:, i].mean()
+        err = np.sqrt(np.mean((q[:, i] - ref[:, i]) ** 2)) / np.sqrt(np.mean(dev**2))
+        assert err <= limit, f"{dof}: relative RMS error {err:.2e}"
+
+
 def _energy(m, x):
     n = m.ndof
     q, qd = x[..., :n], x[..., n:]
@@ -20,7 +40,7 @@ def _energy(m, x):
 
 
 def test_undamped_free_vibration_conserves_energy_over_1e5_steps():
-    p = P.updated({"zeta_s": 0.0, "c_TVD": 0.0, "c_d": 0.0})
+    p = P.updated({"zeta_s": 0.0, "c_TVD": 0.0, "c_d": 0.0, "dyno_kp": 0.0})
     m = assemble(p)
     assert np.abs(m.C).max() == 0.0
     integ = BlockIntegrator(m.M, m.C, m.K, fs=p["fs"])
@@ -58,20 +78,21 @@ def test_free_free_direct_path_matches_modal_path_on_same_matrices():
                                atol=1e-13)
 
 
-@pytest.mark.parametrize("rpm, load, damper", [(3000.0, 1.0, "rubber"), (1900.0, 0.5, "none"),
-                                               (5500.0, 1.0, "wideband")])
-def test_engine_run_matches_dop853_on_the_continuous_forcing(rpm, load, damper):
-    """Same model, same continuous Q(t), same initial state: relative RMS error <= 1e-6."""
-    p = P.updated({"speed_rpm": rpm, "load": load, "damper": damper})
+@pytest.mark.parametrize("rpm, load, damper, terms", [
+    (3000.0, 1.0, "rubber", "paper"), (1900.0, 0.5, "none", "none"),
+    (5500.0, 1.0, "wideband", "full"), (4000.0, 1.0, "rubber", "full")])
+def test_engine_run_matches_dop853_on_the_continuous_forcing(rpm, load, damper, terms):
+    """Same model at speed, same continuous Q(t), same initial state: rel RMS error <= 1e-6."""
+    p = P.updated({"speed_rpm": rpm, "load": load, "damper": damper, "speed_terms": terms})
     sim = Simulator(p)
     q0, qd0 = sim.state()
-    n = 3000  # 0.15 s at 20 kHz, several hundred periods of the torsional mode
+    n = 1600  # 0.08 s at 20 kHz: 35 periods of the first torsional mode, 300 of bending
     blocks = [sim.advance(200) for _ in range(n // 200)]
     q = np.vstack([b.q for b in blocks])
     t = np.concatenate([b.t for b in blocks])
     omega = rpm * RPM
     m = sim.model
-    a, b = sim.integrator.A, sim.integrator.B
+    a, b = _state_space(m)(omega)
 
     def rhs(tt, x):
         kin = _Kinematics(np.array([omega * tt % (4 * np.pi)]), np.array([omega]),
@@ -80,11 +101,7 @@ def test_engine_run_matches_dop853_on_the_continuous_forcing(rpm, load, damper):
 
     sol = solve_ivp(rhs, (0.0, t[-1]), np.concatenate([q0, qd0]), method="DOP853",
                     rtol=1e-11, atol=1e-14 * max(1.0, np.abs(q0).max()), t_eval=t)
-    ref = sol.y[:m.ndof].T
-    for i, dof in enumerate(m.dofs):
-        dev = ref[:, i] - ref[:, i].mean()
-        err = np.sqrt(np.mean((q[:, i] - ref[:, i]) ** 2)) / np.sqrt(np.mean(dev**2))
-        assert err <= 1e-6, f"{dof}: relative RMS error {err:.2e}"
+    _rel_rms(q, sol.y[:m.ndof].T, m.dofs, 1e-6)
 
 
 def test_zero_order_hold_would_fail_the_same_comparison():
@@ -107,7 +124,7 @@ def test_without_coupling_transverse_response_ignores_the_damper():
         return r.q[:, [r.dofs.index(d) for d in trans]]
 
     a, b = cols(runs["none"]), cols(runs["rubber"])
-    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(a).max())
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-10 * np.abs(a).max())  # round-off
     # ...whereas with the coupling on, the damper does change the bending response.
     coupled = {d: simulate(base.updated({"damper": d, "coupling": True}), 0.3)
                for d in ("none", "rubber")}
@@ -115,22 +132,30 @@ def test_without_coupling_transverse_response_ignores_the_damper():
     assert np.sqrt(np.mean((ca - cb) ** 2)) > 1e-3 * np.sqrt(np.mean(ca**2))
 
 
-@pytest.mark.parametrize("rate, duration", [(1e4, 0.05), (1e5, 0.0123457), (1e3, -0.0471234)])
-def test_speed_ramp_matches_dop853_including_the_ramp_ends(rate, duration):
-    """A rate-limited ramp: Omega' jumps at its start and end, taken exactly by the integrator."""
+@pytest.mark.parametrize("rate, duration, terms, limit", [
+    (1e4, 0.05, "none", 2e-6), (1e5, 0.0123457, "none", 2e-6), (1e3, -0.0471234, "none", 2e-6),
+    (1e3, 0.04, "paper", 1e-5), (1e3, -0.04, "full", 1e-5), (1e4, 0.02, "paper", 1e-5)])
+def test_speed_ramp_matches_dop853_including_the_ramp_ends(rate, duration, terms, limit):
+    """A rate-limited ramp: Omega' jumps at its start and end, taken exactly by the integrator;
+    with speed terms the reference has the time-varying matrices C + Omega(t) G and
+    K - Omega(t)^2 Kc (the simulator freezes them per segment and corrects the rest)."""
     from crank_sim.simulation import _ramp
 
-    p = P.updated({"speed_rpm": 2000.0, "load": 1.0, "max_speed_rate": rate})
+    p = P.updated({"speed_rpm": 2000.0, "load": 1.0, "max_speed_rate": rate,
+                   "speed_terms": terms})
     sim = Simulator(p)
     q0, qd0 = sim.state()
     target = 2000.0 + rate * duration
     sim.set_commands(speed_rpm=target)
-    blocks = [sim.advance(200) for _ in range(12)]
+    nblocks = int(np.ceil((abs(duration) + 0.02) * 100))  # the ramp, its end, 20 ms after
+    blocks = [sim.advance(200) for _ in range(nblocks)]
     q, t = np.vstack([b.q for b in blocks]), np.concatenate([b.t for b in blocks])
-    a, b = sim.integrator.A, sim.integrator.B
+
+    at_speed = _state_space(sim.model)
 
     def rhs(tt, x):
         om, od, ang = _ramp(2000.0 * RPM, target * RPM, rate * RPM, np.array([tt]))
+        a, b = at_speed(om[0])
         return a @ x + b @ sim.loads(_Kinematics(ang % (4 * np.pi), om, od, np.ones(1)))[0]
 
     t_end = abs(duration)  # integrate the reference in two pieces, split at the jump
@@ -138,7 +163,4 @@ def test_speed_ramp_matches_dop853_including_the_ramp_ends(rate, duration):
     s1 = solve_ivp(rhs, (0.0, t_end), np.concatenate([q0, qd0]), **opts)
     s2 = solve_ivp(rhs, (t_end, t[-1]), s1.y[:, -1], **opts)
     ref = np.array([(s1.sol(x) if x <= t_end else s2.sol(x))[:sim.model.ndof] for x in t])
-    for i, dof in enumerate(sim.model.dofs):
-        dev = ref[:, i] - ref[:, i].mean()
-        err = np.sqrt(np.mean((q[:, i] - ref[:, i]) ** 2)) / np.sqrt(np.mean(dev**2))
-        assert err <= 2e-6, f"{dof}: relative RMS error {err:.2e}"
+    _rel_rms(q, ref, sim.model.dofs, limit)

@@ -13,17 +13,17 @@ P = Parameters()
 
 @pytest.mark.parametrize("damper", list(RING_DOFS))
 @pytest.mark.parametrize("coupling", [True, False])
-@pytest.mark.parametrize("boundary", ["driveline", "free"])
+@pytest.mark.parametrize("boundary", ["dyno", "driveline", "free"])
 def test_matrices_symmetric_and_definite(damper, coupling, boundary):
     m = assemble(P, damper=damper, coupling=coupling, boundary=boundary)
-    assert m.ndof == 6 + len(RING_DOFS[damper])
+    assert m.ndof == 6 + len(RING_DOFS[damper]) + (boundary == "dyno")
     for mat in (m.M, m.C, m.K):
         np.testing.assert_allclose(mat, mat.T, atol=1e-12 * np.abs(mat).max())
     assert np.linalg.eigvalsh(m.M).min() > 0
     scale = np.abs(m.K).max()
     assert np.linalg.eigvalsh(m.K).min() > -1e-9 * scale
     assert np.linalg.eigvalsh(m.C).min() > -1e-9 * np.abs(m.C).max()
-    if boundary == "driveline" and damper != "viscous":
+    if boundary != "free" and damper != "viscous":
         assert np.linalg.eigvalsh(m.K).min() > 0  # grounded: no rigid-body mode
     if boundary == "free":
         np.testing.assert_allclose(m.K @ m.rigid, 0.0, atol=1e-9 * scale)
@@ -52,7 +52,7 @@ def test_stiffness_is_paper_matrix_in_shaft_coordinates():
 def test_torsional_eigenvalues_equal_hand_built_three_inertia_chain():
     """Uncoupled, the torsional part is the textbook chain dyno-k_d-J_L-k-J_P-k_TVD-J_TVD."""
     p = P.updated({"zeta_s": 0.0, "c_TVD": 0.0, "c_d": 0.0})
-    m = assemble(p, coupling=False, damper="rubber")
+    m = assemble(p, coupling=False, damper="rubber", boundary="driveline")
     jl = p["I_kL"] + 2 * p["m_w"] * p["R"] ** 2
     jp, jt = p["I_kP"], p["I_TVD"]
     k, kt, kd = p["k_thth"], p["k_TVD"], p["k_d"]
@@ -68,10 +68,37 @@ def test_torsional_eigenvalues_equal_hand_built_three_inertia_chain():
         assert np.min(np.abs(got - f)) < 1e-9 * f
 
 
+def test_torsional_eigenvalues_on_the_dyno_equal_a_hand_built_chain():
+    """Uncoupled, on the bench: ground-ki/kp-J_D-k_d-J_L-k-J_P-k_TVD-J_TVD, written here."""
+    p = P.updated({"zeta_s": 0.0, "c_TVD": 0.0, "c_d": 0.0, "dyno_kp": 0.0})
+    m = assemble(p, coupling=False, damper="rubber", boundary="dyno")
+    jl = p["I_kL"] + 2 * p["m_w"] * p["R"] ** 2
+    jd, jp, jt = p["I_dyno"], p["I_kP"], p["I_TVD"]
+    ki, kd, k, kt = p["dyno_ki"], p["k_d"], p["k_thth"], p["k_TVD"]
+    Mh = np.diag([jd, jl, jp, jt])
+    Kh = np.array([[ki + kd, -kd, 0, 0], [-kd, kd + k, -k, 0], [0, -k, k + kt, -kt],
+                   [0, 0, -kt, kt]])
+    ref = np.sqrt(linalg.eigh(Kh, Mh, eigvals_only=True)) / (2 * np.pi)
+    got = natural_frequencies(m)
+    for f in ref:
+        assert np.min(np.abs(got - f)) < 1e-9 * f
+
+
+def test_bench_defaults_keep_9_to_300_hz_free_of_modes():
+    """No natural frequency in 9-300 Hz: the coupling mode below 0.7 x order 1 at 800 rpm."""
+    for terms in ("none", "paper", "full"):
+        for rpm in (0.0, 800.0, 3000.0, 6000.0):
+            m = assemble(P.updated({"speed_terms": terms}))
+            f = [md.frequency_hz for md in damped_modes(m, omega=rpm * np.pi / 30)]
+            assert not [x for x in f if 9.0 <= x <= 300.0], (terms, rpm, f)
+    f = sorted(md.frequency_hz for md in damped_modes(assemble(P)))
+    assert f[1] < 0.7 * 800 / 60  # the coupling mode, below 0.7 x order 1 at idle
+
+
 def test_damped_modes_match_hand_built_single_dof():
     """A 1-DOF view: driveline mode alone when everything else is made very stiff."""
     p = P.updated({"zeta_s": 0.0, "c_TVD": 0.0})
-    m = assemble(p, coupling=False, damper="none")
+    m = assemble(p, coupling=False, damper="none", boundary="driveline")
     modes = damped_modes(m)
     jl = p["I_kL"] + 2 * p["m_w"] * p["R"] ** 2 + p["I_kP"]
     wn_approx = np.sqrt(p["k_d"] / jl)
@@ -147,8 +174,10 @@ def test_untuned_viscous_damper_optimum():
 
 
 @pytest.mark.parametrize("changes, keys", [
-    ({"k_nn12": 4e8}, "k_nn11, k_nn12, k_nn22"),
-    ({"k_t1th": 5e6, "k_t2th": 5e6}, "k_t1th"),
+    ({"k_nn12": 1.8e9}, "k_nn11, k_nn12, k_nn22"),
+    ({"k_nn12": -1.8e9}, "k_nn11, k_nn12, k_nn22"),
+    ({"k_tt12": -8.5e8}, "k_tt11, k_tt12, k_tt22"),
+    ({"k_t1th": 1e7, "k_t2th": 1e7}, "k_t1th"),
 ])
 def test_non_positive_definite_stiffness_rejected_naming_keys(changes, keys):
     with pytest.raises(ParameterError, match="not positive definite") as err:
@@ -187,9 +216,9 @@ def test_den_hartog_on_the_assembled_rubber_damper():
 
 
 def test_full_matrices_equal_a_hand_assembly():
-    """M and K of the default model (rubber damper, driveline) entry by entry from docs/model.md."""
+    """M and K (rubber damper, driveline boundary) entry by entry from docs/model.md."""
     p = P
-    m = assemble(p)
+    m = assemble(p, boundary="driveline")
     mw, R = p["m_w"], p["R"]
     M = np.diag([mw, mw, p["I_kL"] + 2 * mw * R**2, mw, mw, p["I_kP"], p["I_TVD"]])
     M[2, 3] = M[3, 2] = M[2, 4] = M[4, 2] = mw * R
@@ -210,11 +239,19 @@ def test_full_matrices_equal_a_hand_assembly():
     np.testing.assert_allclose(m.K, K, rtol=1e-14, atol=1e-9)
 
 
-def test_radial_mode_shapes_follow_the_cross_stiffness_sign():
-    """With -k_nn12 off the diagonal (k_nn12 > 0) the lower radial mode is in phase."""
-    m = assemble(P, coupling=False, damper="none")
+@pytest.mark.parametrize("k12", [3.4e8, -3.4e8])
+def test_radial_mode_shapes_follow_the_cross_stiffness_sign(k12):
+    """-k_nn12 off the diagonal: k_nn12 > 0 makes the lower radial mode in phase, k_nn12 < 0
+    (the default: a loaded pin tilts the shaft about the middle journal) in anti-phase."""
+    m = assemble(P.updated({"k_nn12": k12}), coupling=False, damper="none")
     w2, phi = linalg.eigh(m.K, m.M)
     radial = [i for i in range(len(w2)) if np.abs(phi[[0, 1], i]).sum() > 0.9 * np.abs(
         phi[:, i]).sum()]
     low, high = radial[0], radial[1]
-    assert phi[0, low] * phi[1, low] > 0 and phi[0, high] * phi[1, high] < 0
+    sign = np.sign(k12)
+    assert sign * phi[0, low] * phi[1, low] > 0 and sign * phi[0, high] * phi[1, high] < 0
+    # the static deflection of pin 2 under a load on pin 1 has the sign of k_nn12
+    F = np.zeros(m.ndof)
+    F[m.index("u_n1")] = 1e4
+    q = np.linalg.solve(m.K, F)
+    assert np.sign(q[m.index("u_n2")]) == sign
