@@ -23,13 +23,14 @@ import numpy as np
 from scipy import linalg
 from scipy.sparse.csgraph import connected_components
 
+from crank_sim import streams
 from crank_sim.faults import apply_model_faults
 from crank_sim.parameters import DAMPER_TYPES, SPEED_TERMS, ParameterError, Parameters
 
 SHAFT_DOFS = ("u_n1", "u_n2", "phi_L", "u_t1", "u_t2", "phi_P")
 RING_DOFS = {"none": (), "rubber": ("phi_TVD",), "viscous": ("phi_TVD",),
              "wideband": ("phi_TVD", "phi_TVD2")}
-DYNO_DOF = "phi_D"
+DYNO_DOF = streams.DYNO_DOF
 UNITS = {"u": "m", "phi": "rad"}
 
 _RADIAL_KEYS = ("k_nn11", "k_nn12", "k_nn22")

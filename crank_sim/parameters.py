@@ -326,6 +326,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        "passband 0.4 x rate, >= 60 dB down from 0.6 x rate); 0 = off", "node", runtime=False),
     ParamSpec("profile", "none", "", "built-in command schedule (none: commands only)",
               choices=("none", *PROFILES), group="node"),
+    _p("bench_streams", True, "", None, None,
+       "publish the torques and main-bearing force streams every block", "node"),
     _p("max_catch_up", 0.5, "s", 0.0, 60.0,
        "largest lag simulated in one go after a stall; beyond it a gap is reported", "node"),
     # --- UDP output for HIL targets (crank_sim.io.udp; crank_sim run --udp HOST:PORT) ---

@@ -319,6 +319,12 @@ class Simulator:
             jumps.append((t_end, -slope, at))
         return _Kinematics(theta, omega, omega_dot, load), jumps
 
+    def bench_streams(self, block: Block) -> dict[str, np.ndarray]:
+        """Torque and main-bearing force rows (t first) of a block: topic -> (N, C)."""
+        from crank_sim.physics.outputs import bench_streams
+
+        return bench_streams(self.model, self.params, block.t, block.q, block.qd, block.theta)
+
     def _jump_load(self, omega_dot_jump: float, at: _Kinematics) -> np.ndarray:
         """The jump of Q when Omega' jumps (Q is linear in Omega'), at the jump's kinematics."""
         one = _Kinematics(at.theta, at.omega, np.ones(1), at.load)
@@ -477,6 +483,7 @@ class SimulationResult:
     wall_time: float
     G: np.ndarray | None = None
     Kc: np.ndarray | None = None
+    theta: np.ndarray | None = None  # (N,) nominal crank angle in [0, 4 pi), rad
 
     @property
     def real_time_factor(self) -> float:
@@ -536,4 +543,5 @@ def simulate(
     M, C, K = sim.matrices(float(params["speed_rpm"]) * RPM)
     return SimulationResult(
         t=cat("t"), epoch_ns=0, fs=sim.fs, dofs=m.dofs, q=cat("q"), qd=cat("qd"), Q=cat("Q"),
-        rpm=cat("rpm"), load=cat("load"), M=M, C=C, K=K, wall_time=wall, G=m.G, Kc=m.Kc)
+        rpm=cat("rpm"), load=cat("load"), M=M, C=C, K=K, wall_time=wall, G=m.G, Kc=m.Kc,
+        theta=cat("theta"))

@@ -52,6 +52,8 @@ TOPIC_JOINT_STATES = "joint_states"
 TOPIC_WHEEL_EDGES = "sensors/wheel_edges"
 #: Condition-monitoring KPIs (spectrum node, std_msgs/String JSON, schema crank_sim.kpis/1).
 TOPIC_KPIS = "condition/kpis"
+TOPIC_TORQUES = "torques"
+TOPIC_BEARING_FORCES = "bearing_forces"
 #: Absolute topics (not namespaced).
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_CLOCK = "/clock"
@@ -238,16 +240,26 @@ def column_unit(name: str) -> str:
     if name.startswith("u_"):
         return "m"
     return ""
+SENSOR_COLUMNS = {TOPIC_ENCODER_IAS: ENCODER_COLUMNS, TOPIC_ACCELEROMETER: ACCELEROMETER_COLUMNS}
+#: Bench streams, published every block: torques (N m) and main-bearing forces (N); the
+#: columns are defined with their formulas in crank_sim.physics.outputs.
+TORQUE_COLUMNS = (TIME_COLUMN, "coupling_torque", "dyno_torque", "shaft_torque")
+BEARING_COLUMNS = (TIME_COLUMN, "mb1_x", "mb1_y", "mb2_x", "mb2_y", "mb3_x", "mb3_y")
+BENCH_COLUMNS = {TOPIC_TORQUES: TORQUE_COLUMNS, TOPIC_BEARING_FORCES: BEARING_COLUMNS}
+#: The dynamometer rotor coordinate of the ``dyno`` boundary (in the angular stream).
+DYNO_DOF = "phi_D"
 
 
 def angular_columns(dofs: tuple[str, ...] | list[str]) -> tuple[str, ...]:
     """Columns of the angular stream for a model with DOF names ``dofs``.
 
-    ``t`` first, then ``phi_L``, ``phi_P`` and every damper ring
-    (``phi_TVD``, ``phi_TVD2`` ...) present in the model, in model order.
+    ``t`` first, then ``phi_L``, ``phi_P``, every damper ring (``phi_TVD``,
+    ``phi_TVD2`` ...) present in the model, in model order, and the dyno rotor
+    ``phi_D`` on the ``dyno`` boundary.
     """
     rings = tuple(d for d in dofs if d.startswith("phi_TVD"))
-    return (TIME_COLUMN, *ANGULAR_DOFS, *rings)
+    dyno = (DYNO_DOF,) if DYNO_DOF in dofs else ()
+    return (TIME_COLUMN, *ANGULAR_DOFS, *rings, *dyno)
 
 
 def transverse_columns() -> tuple[str, ...]:

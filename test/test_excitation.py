@@ -74,32 +74,37 @@ def test_force_sign_conventions(ex):
     f = ex.pin_forces(5 * DEG, 0.0, 0.0, 1.0)
     assert f.tangential[0] > 0 and f.radial[0] < -1e4
     assert ex.pin_forces(0.0, 0.0, 0.0, 1.0).radial[0] == pytest.approx(
-        -(ex.pressure(0.0, 1.0) - P["p_crankcase"]) * AREA, rel=1e-9)
+        -(ex.pressure(0.0, 1.0, rpm=0.0) - P["p_crankcase"]) * AREA, rel=1e-9)
     # inertia at TDC pulls the piston up (away from the pin): outward radial = m_osc a_tdc
     fr = ex.pin_forces(0.0, 300.0, 0.0, 0.0).radial - ex.pin_forces(0.0, 0.0, 0.0, 0.0).radial
     np.testing.assert_allclose(fr, P["m_osc"] * R * 300.0**2 * (1 + R / L_ROD), rtol=1e-9)
     assert ex.pin_forces(0.1, 200.0, 0.0, 1.0).tangential.shape == (2,)
 
 
-def test_virtual_work_equals_indicated_work(ex):
+@pytest.mark.parametrize("rpm", [0.0, 1900.0, 5500.0])
+def test_virtual_work_equals_indicated_work(ex, rpm):
+    """R F_t over a cycle = p dV of both cylinders at the map's pressure for that speed (the
+    reciprocating inertia does no net work at constant speed)."""
     th = cycle_grid(16384)
     for load in (0.0, 0.4, 1.0):
-        ft = ex.pin_forces(th, 0.0, 0.0, load).tangential  # gas only
+        ft = ex.pin_forces(th, rpm * np.pi / 30, 0.0, load).tangential
         work_pins = R * ft.sum(axis=1).mean() * 4 * np.pi
         w_pdv = 0.0
         for k, off in enumerate((0.0, P["cylinder2_offset"] * DEG)):
             ang = np.append(th, 4 * np.pi)
-            p = ex.pressure(ang, load, k)
+            p = ex.pressure(ang, load, k, rpm=rpm)
             v = vol_ref(ang - off)
             w_pdv += np.sum(0.5 * (p[1:] + p[:-1]) * np.diff(v))
         assert work_pins == pytest.approx(w_pdv, rel=1e-5, abs=1e-3)
-        assert ex.mean_indicated_torque(1900, load) == pytest.approx(w_pdv / (4 * np.pi), rel=1e-4)
+        assert ex.mean_indicated_torque(rpm, load) == pytest.approx(w_pdv / (4 * np.pi),
+                                                                    rel=1e-4, abs=1e-6)
 
 
 def test_inertia_torque_zero_mean_integer_orders(ex):
     th = cycle_grid(4096)
     w = 400.0
-    tq = ex.indicated_torque(th, w, 0.0, 0.7) - ex.indicated_torque(th, 0.0, 0.0, 0.7)
+    # motored: the map's pressure does not depend on speed at zero load
+    tq = ex.indicated_torque(th, w, 0.0, 0.0) - ex.indicated_torque(th, 0.0, 0.0, 0.0)
     scale = 2 * P["m_osc"] * R**2 * w**2  # two in-phase cylinders
     assert abs(tq.mean()) < 1e-9 * scale
     orders, amp = order_amplitudes(tq / scale, cycles=1)
@@ -132,9 +137,11 @@ def test_order_content_twin(ex):
 def test_mean_torque_calibration_and_monotonic(ex):
     vd = 2 * AREA * 2 * R
     assert vd == pytest.approx(875e-6, rel=1e-3)
-    t_fric = P["friction_mep"] * vd / (4 * np.pi)
-    assert ex.friction_torque() == pytest.approx(t_fric, rel=1e-12)
-    assert 1.3e5 <= P["friction_mep"] <= 1.8e5
+    k = 1.9  # 1900 rpm in krpm
+    fmep = P["friction_mep"] + P["friction_mep_krpm"] * k + P["friction_mep_krpm2"] * k * k
+    t_fric = fmep * vd / (4 * np.pi)
+    assert ex.friction_torque(1900.0) == pytest.approx(t_fric, rel=1e-12)
+    assert 1.0e5 <= fmep <= 2.0e5  # mechanical FMEP of a small SI engine at 1900 rpm
     assert ex.mean_indicated_torque(1900, 1.0) == pytest.approx(145 + t_fric, rel=0.02)
     assert ex.brake_torque(1900, 1.0) == pytest.approx(145, rel=0.02)
     torques = [ex.mean_indicated_torque(1900, ld) for ld in np.linspace(0, 1, 11)]
@@ -142,6 +149,29 @@ def test_mean_torque_calibration_and_monotonic(ex):
     pumping = -(P["p_exhaust"] - P["p_intake_motored"]) * vd / (4 * np.pi)
     assert pumping * 1.15 < torques[0] < 0
     assert torques[0] == pytest.approx(pumping, rel=0.1)
+
+
+def test_engine_map_meets_the_published_torque_and_power():
+    """Fiat's figures for the 85 hp TwinAir: 145 N m at 1900 rpm, 62.5 kW at 5500 rpm (5 %),
+    with a turbo-engine curve between: rising to 1900 rpm, a plateau, then power-limited."""
+    ex = EngineExcitation(P)
+    rpm = np.arange(1000.0, 6001.0, 250.0)
+    torque = np.array([ex.brake_torque(r, 1.0) for r in rpm])
+    power_kw = torque * rpm * np.pi / 30 / 1e3
+    assert ex.brake_torque(1900.0, 1.0) == pytest.approx(145.0, rel=0.05)
+    assert ex.brake_torque(5500.0, 1.0) * 5500 * np.pi / 30 / 1e3 == pytest.approx(62.5, rel=0.05)
+    assert torque.max() == pytest.approx(145.0, rel=0.05)
+    assert np.all(np.diff(torque[rpm <= 1750]) > 0)  # spooling up
+    assert np.all(np.diff(torque[rpm >= 4000]) < 0)  # power-limited
+    assert 5000 <= rpm[np.argmax(power_kw)] <= 6000
+    assert 50.0 <= torque[0] <= 120.0  # 1000 rpm: turbo not yet spooled
+    # IMEP and peak pressure plausible for a downsized turbo SI engine at full load
+    imep = ex.mean_indicated_torque(1900.0, 1.0) * 4 * np.pi / (2 * AREA * 2 * R)
+    assert 18e5 <= imep <= 25e5
+    assert 80e5 <= ex.peak_pressure(1.0, 1900.0) <= 110e5
+    # zero load is motored at every speed: the map does not depend on speed there
+    np.testing.assert_allclose(ex.pressure(np.linspace(0, 4 * np.pi, 50), 0.0, rpm=800.0),
+                               ex.pressure(np.linspace(0, 4 * np.pi, 50), 0.0, rpm=6000.0))
 
 
 def test_motored_pressure(ex):

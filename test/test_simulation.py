@@ -14,35 +14,74 @@ def cycle(rpm, load, n=1440):
     return _Kinematics(th, np.full(n, rpm * RPM), np.zeros(n), np.full(n, load))
 
 
+def friction_torque(rpm):
+    """Mean friction torque from the documented FMEP law, written here: fmep V_d / (4 pi)."""
+    k = rpm / 1000.0
+    fmep = P["friction_mep"] + P["friction_mep_krpm"] * k + P["friction_mep_krpm2"] * k * k
+    displacement = 2 * np.pi / 4 * P["bore"] ** 2 * 2 * P["R"]
+    return fmep * displacement / (4 * np.pi)
+
+
 def test_load_mapping_is_the_virtual_work_of_the_pin_forces():
-    """Q[u_n] = F_r + m_w R Omega^2, Q[u_t] = F_t, Q[phi_L] = R (F_t1 + F_t2) (docs/model.md)."""
+    """Q[u_n] = F_r + U Omega^2 (U = m_rot R - m_cw r_cw), Q[u_t] = F_t,
+    Q[phi_L] = R (F_t1 + F_t2) - T_friction (docs/model.md)."""
     sim = Simulator(P.updated({"damper": "none"}))
     kin = cycle(4000.0, 0.7)
     Q = sim.loads(kin)
     pins = sim.excitation.pin_forces(kin.theta, kin.omega, kin.omega_dot, kin.load)
     i = sim.model.index
-    centrifugal = P["m_w"] * P["R"] * (4000.0 * RPM) ** 2
+    centrifugal = (P["m_rot"] * P["R"] - P["m_cw"] * P["r_cw"]) * (4000.0 * RPM) ** 2
     np.testing.assert_allclose(Q[:, i("u_n1")], pins.radial[:, 0] + centrifugal, rtol=1e-12)
     np.testing.assert_allclose(Q[:, i("u_n2")], pins.radial[:, 1] + centrifugal, rtol=1e-12)
     np.testing.assert_allclose(Q[:, i("u_t1")], pins.tangential[:, 0], rtol=1e-12)
-    np.testing.assert_allclose(Q[:, i("phi_L")], P["R"] * pins.tangential.sum(axis=1),
-                               rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(Q[:, i("phi_L")], P["R"] * pins.tangential.sum(axis=1)
+                               - friction_torque(4000.0), rtol=1e-12, atol=1e-9)
     assert np.abs(Q[:, i("phi_P")]).max() == 0.0  # nothing drives the pulley directly
+    assert np.abs(Q[:, i("phi_D")]).max() == 0.0  # nor the dyno rotor (but for a ramp)
 
 
-def test_full_load_static_twist_carries_the_public_torque():
-    """At 1900 rpm full load the driveline spring carries 145 N m brake + friction."""
-    sim = Simulator(P.updated({"speed_rpm": 1900.0, "load": 1.0}))
+@pytest.mark.parametrize("rpm, torque", [(1900.0, 145.0), (5500.0, 62.5e3 / (5500 * RPM))])
+def test_full_load_static_coupling_torque_is_the_public_brake_torque(rpm, torque):
+    """Full load: the bench coupling carries the brake torque (friction is in the load), and
+    the dyno's PI holds it with its integral state ki phi_D: 145 N m at 1900 rpm, 62.5 kW at
+    5500 rpm (Fiat's figures), within 2 %."""
+    sim = Simulator(P.updated({"speed_rpm": rpm, "load": 1.0}))
     q, _ = sim.state()
-    torque = q[sim.model.index("phi_L")] * P["k_d"]  # N m through the dyno coupling
-    friction = sim.excitation.friction_torque()
-    assert torque - friction == pytest.approx(145.0, rel=0.02)
-    assert torque > 0  # the engine drives: the flywheel leads the dynamometer
+    i = sim.model.index
+    coupling = P["k_d"] * (q[i("phi_L")] - q[i("phi_D")])  # N m through the bench coupling
+    assert coupling == pytest.approx(torque, rel=0.02)
+    assert P["dyno_ki"] * q[i("phi_D")] == pytest.approx(coupling, rel=1e-6)
+    assert q[i("phi_L")] > q[i("phi_D")] > 0  # the engine drives: flywheel leads, dyno lags
+
+
+def test_speed_ramp_loads_the_bench_coupling_with_the_engine_inertia_torque():
+    """On the dyno the coupling accelerates the engine side: a torque drop J_engine Omega'
+    (plus the friction rise with speed), once the 7 Hz coupling mode has settled."""
+    base = P.updated({"speed_rpm": 2000.0, "load": 0.0, "max_speed_rate": 5000.0})
+    hold, ramp = Simulator(base), Simulator(base)
+    ramp.set_commands(speed_rpm=6000.0)  # 0.8 s at 5000 rpm/s
+    i = hold.model.index
+
+    def coupling(sim):
+        blocks = [sim.advance(200) for _ in range(60)]
+        q, rpm = np.vstack([b.q for b in blocks]), np.concatenate([b.rpm for b in blocks])
+        return P["k_d"] * (q[:, i("phi_L")] - q[:, i("phi_D")]), rpm
+
+    (a, _), (b, rpm) = coupling(hold), coupling(ramp)
+    m = ramp.model
+    engine = m.rigid.copy()
+    engine[i("phi_D")] = 0.0
+    j_engine = engine @ m.M @ engine  # flywheel, cranks, pulley, ring (+ m_w R terms)
+    window = slice(8000, 12000)  # 0.4-0.6 s: 2 coupling periods, 0.03 of the start transient
+    drop = np.mean(b[window]) - np.mean(a[window])
+    friction = np.mean(friction_torque(rpm[window])) - friction_torque(2000.0)
+    assert drop == pytest.approx(-j_engine * 5000.0 * RPM - friction, rel=0.05)
 
 
 def test_speed_ramp_loads_the_driveline_with_the_inertia_torque():
     """Accelerating at Omega' needs -Omega' M r: the flywheel lags by J Omega' / k_d."""
-    base = P.updated({"speed_rpm": 2000.0, "load": 0.0, "max_speed_rate": 20000.0})
+    base = P.updated({"speed_rpm": 2000.0, "load": 0.0, "max_speed_rate": 20000.0,
+                      "boundary": "driveline", "k_d": 5000.0})
     hold, ramp = Simulator(base), Simulator(base)
     ramp.set_commands(speed_rpm=6000.0)  # 0.2 s at 20000 rpm/s
     iL = hold.model.index("phi_L")
@@ -52,7 +91,7 @@ def test_speed_ramp_loads_the_driveline_with_the_inertia_torque():
     inertia = ramp.model.rigid @ ramp.model.M @ ramp.model.rigid  # J of the whole train
     lag = np.mean(b[1000:3000, iL]) - np.mean(a[1000:3000])
     # the speed differs too (inertia forces ~ Omega^2), so compare with a tolerance
-    assert lag == pytest.approx(-inertia * omega_dot / P["k_d"], rel=0.15)
+    assert lag == pytest.approx(-inertia * omega_dot / 5000.0, rel=0.15)
 
 
 @pytest.mark.parametrize("damper", ["rubber", "none"])

@@ -19,6 +19,7 @@ from crank_sim.parameters import ParameterError
 
 COMMAND_MODULES = (
     "crank_sim.cli.core",
+    "crank_sim.cli.engine",
     "crank_sim.cli.run",
     "crank_sim.cli.bag",
     "crank_sim.cli.studies",

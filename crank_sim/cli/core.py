@@ -52,20 +52,27 @@ def cmd_modes(args: argparse.Namespace) -> int:
     from crank_sim.model import assemble
 
     params = parameters_from_args(args)
+    if args.rpm is not None:
+        Parameters().updated({"speed_rpm": args.rpm})  # range check
+    rpm = 0.0 if args.rpm is None else float(args.rpm)
+    omega = rpm * np.pi / 30.0
     model = assemble(params)
-    modes = damped_modes(model)
+    modes = damped_modes(model, omega=omega)
     if args.json:
+        M, C, K = model.at_speed(omega)
         print(json.dumps({
-            "dofs": list(model.dofs),
+            "dofs": list(model.dofs), "rpm": rpm, "speed_terms": model.speed_terms,
             "parameters": params.as_dict(),
-            "M": model.M.tolist(), "K": model.K.tolist(), "C": model.C.tolist(),
+            "M": M.tolist(), "K": K.tolist(), "C": C.tolist(),
+            "G": model.G.tolist(), "Kc": model.Kc.tolist(),
             "frequencies_hz": [m.frequency_hz for m in modes],
             "damping_ratios": [m.damping_ratio for m in modes],
             "dominant_dofs": [m.dominant(model.dofs) for m in modes],
         }))
         return 0
     print(f"damper={model.damper} coupling={'on' if model.coupling else 'off'} "
-          f"boundary={model.boundary}  ({model.ndof} DOF)")
+          f"boundary={model.boundary} speed_terms={model.speed_terms} at {rpm:g} rpm  "
+          f"({model.ndof} DOF)")
     head = " ".join(f"{d:>7}" for d in model.dofs)
     print(f"{'mode':>4} {'f_n [Hz]':>10} {'zeta':>7} {'dominant':>8} | energy share: {head}")
     for i, m in enumerate(modes, 1):
@@ -94,7 +101,8 @@ def write_npz(path: Path, result, extra_streams: dict | None = None) -> None:
     with _open_output(path, "wb") as fh:
         np.savez(fh, t=result.t, q=result.q, qd=result.qd, Q=result.Q, rpm=result.rpm,
                  load=result.load, dofs=np.array(result.dofs), M=result.M, C=result.C,
-                 K=result.K, fs=result.fs, epoch_ns=result.epoch_ns, **streams_npz)
+                 K=result.K, G=result.G, Kc=result.Kc, fs=result.fs, epoch_ns=result.epoch_ns,
+                 **streams_npz)
 
 
 def write_csv(path: Path, result) -> None:
@@ -285,11 +293,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def sensor_streams(params: Parameters, result) -> dict:
-    """The enabled sensor streams of a batch run: topic -> (columns, rows)."""
+    """The bench streams and the enabled sensor streams of a batch run: topic -> (columns,
+    rows), as the live node publishes them."""
+    from crank_sim.model import assemble
+    from crank_sim.physics.outputs import bench_streams
     from crank_sim.sensors import make_sensors, result_blocks
-    from crank_sim.streams import SENSOR_COLUMNS
+    from crank_sim.streams import BENCH_COLUMNS, SENSOR_COLUMNS
 
     out = {}
+    if params["bench_streams"] and result.theta is not None:
+        rows = bench_streams(assemble(params), params, result.t, result.q, result.qd,
+                             result.theta)
+        out.update({topic: (BENCH_COLUMNS[topic], r) for topic, r in rows.items()})
     for topic, sensor in make_sensors(params, result).items():  # the result carries M, C, K
         rows = [r for r in (sensor.process(b) for b in result_blocks(result)) if len(r)]
         if rows:
@@ -346,8 +361,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_params)
 
     p = sub.add_parser("modes", help="natural frequencies, damping ratios and mode shapes",
-                       description="Modal analysis of the assembled model.")
+                       description="Modal analysis of the assembled model, at rest or at a "
+                                   "crank speed (speed terms C + Omega G, K - Omega^2 Kc).")
     add_model_options(p)
+    p.add_argument("--rpm", type=float, metavar="R",
+                   help="crank speed for the speed-dependent terms, rpm (default 0: at rest)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_modes)
 

@@ -138,19 +138,17 @@ def cmd_study_paper(args: argparse.Namespace) -> int:
     if args.json:
         _print_json(s)
         return 0
-    f = s["findings"]
+    from crank_sim.studies.paper import STATES
+
     fmt = args.format
-    print(f"wrote {out}/paper_uncoupled.{fmt}, {out}/paper_coupled.{fmt}, {out}/summary.json")
-    print(f"coupling off: bending spectra with/without damper differ by "
-          f"{f['uncoupled_bending_spectra_max_rel_diff']:.1e} (identical: "
-          f"{f['uncoupled_bending_identical']})")
-    print(f"coupling on:  tangential bending spectra differ by "
-          f"{100 * f['coupled_tangential_bending_spectra_max_rel_diff']:.1f} % "
-          f"(radial {f['coupled_radial_bending_spectra_max_rel_diff']:.1e})")
-    for state in ("uncoupled", "coupled"):
-        print(f"{state:>9}: damper / no damper, twist resonance peak "
-              f"{f['torsional_resonance_peak_ratio'][state]:.3f}, run spectrum peak "
-              f"{f['torsional_spectrum_peak_ratio'][state]:.3f}")
+    print(f"wrote {', '.join(f'{out}/paper_{n}.{fmt}' for n, _, _ in STATES)}, "
+          f"{out}/summary.json")
+    for state, f in s["findings"].items():
+        print(f"{state:>17}: bending with/without damper differs by tangential "
+              f"{f['tangential_bending_spectra_max_rel_diff']:.1e}, radial "
+              f"{f['radial_bending_spectra_max_rel_diff']:.1e}; damper / no damper: twist "
+              f"resonance peak {f['torsional_resonance_peak_ratio']:.3f}, run-up peak "
+              f"{f['torsional_spectrum_peak_ratio']:.3f}")
     return 0
 
 
@@ -328,9 +326,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     q = studies.add_parser(
         "paper", help="the paper's Fig. 7-10: coupling off/on x damper off/on",
-        description="Torsional and bending spectra of the four cases (run-up sweep, or "
-                    "--rpm for one speed) and receptances; writes paper_uncoupled.png, "
-                    "paper_coupled.png and summary.json with the peak amplitudes and findings.")
+        description="Torsional and bending spectra of the six cases (run-up sweep, or "
+                    "--rpm for one speed) and receptances, without coupling (also with "
+                    "k_thth matched to the coupled shaft) and with; writes paper_uncoupled.png, "
+                    "paper_uncoupled_matched.png, paper_coupled.png and summary.json with the "
+                    "peak amplitudes, shaft stress, bearing forces and findings.")
     q.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
     q.add_argument("--rpm", type=float, metavar="R", help="constant speed instead of the sweep")
     q.add_argument("--sweep", default="1000:6000", metavar="A:B",

@@ -122,6 +122,8 @@ class SimulatorNode(Node):
         self.pub_clock = (self.create_publisher(ClockMsg, streams.TOPIC_CLOCK, 10)
                           if self._own_clock else None)
         self._sensor_pubs: dict[str, Any] = {}
+        self._bench_pubs = {topic: self.create_publisher(Float64MultiArray, topic, STREAM_QOS)
+                            for topic in streams.BENCH_COLUMNS}
         self._make_sensors()
         self.monitor = self._make_monitor()
         self.udp = UdpOutput(params, self.sim.model.dofs, self.get_logger())
@@ -297,6 +299,9 @@ class SimulatorNode(Node):
                 self._sensor_pubs[topic].publish(block_to_msg(streams.SENSOR_COLUMNS[topic], rows))
             if topic == streams.TOPIC_WHEEL_EDGES:
                 edges = rows
+        if self.params["bench_streams"]:
+            for topic, rows in self.sim.bench_streams(block).items():
+                self._bench_pubs[topic].publish(block_to_msg(streams.BENCH_COLUMNS[topic], rows))
         if self.monitor is not None:
             self.monitor.publish(block, dofs, self.pacer.epoch_ns)
         self.udp.send(block, self.pacer.epoch_ns, edges)

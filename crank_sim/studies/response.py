@@ -4,7 +4,9 @@ At constant speed Omega the generalised load of the simulator (see
 :mod:`crank_sim.simulation`) is periodic over the 720 deg cycle. One cycle of
 the exact pin forces is Fourier analysed into half orders k = j / 2 (j = 1 ..
 ``2 max_order``); each order is solved exactly,
-``X_k = (K - w^2 M + i w C)^-1 Q_k`` with ``w = k Omega``, and the periodic
+``X_k = (K_Omega - w^2 M + i w C_Omega)^-1 Q_k`` with ``w = k Omega`` and the
+matrices at that speed (``C_Omega = C + Omega G``, ``K_Omega = K - Omega^2 Kc``),
+and the periodic
 response is their sum. This is what a long constant-speed simulation settles
 to (the time integrator agrees within its load interpolation error), at a
 fraction of the cost: it is the tool for speed sweeps in tuning and fault
@@ -115,10 +117,11 @@ def steady_state(
     C: np.ndarray | None = None, K: np.ndarray | None = None,
     band: tuple[float, float] | None = None,
 ) -> SteadyState:
-    """Solve every (speed, order) of ``loads`` on ``model`` (or on given M, C, K).
+    """Solve every (speed, order) of ``loads`` on ``model`` (or on given M, C, K at rest).
 
-    With ``band`` (Hz) only the orders whose frequency lies in it are solved
-    (the others stay 0).
+    The speed terms of the model are added at each speed: ``C + Omega G``,
+    ``K - Omega^2 Kc``. With ``band`` (Hz) only the orders whose frequency lies in
+    it are solved (the others stay 0).
     """
     M = model.M if M is None else M
     C = model.C if C is None else C
@@ -132,10 +135,15 @@ def steady_state(
     if band is not None:
         f = w / (2.0 * np.pi)
         keep = (f >= band[0]) & (f <= band[1])
-    wk = w[keep]
-    a = K[None] - (wk**2)[:, None, None] * M[None] + (1j * wk)[:, None, None] * C[None]
     x = np.zeros(b.shape, dtype=complex)
-    x[keep] = np.linalg.solve(a, b[keep][..., None])[..., 0]
+    for r, speed in enumerate(loads.rpm):
+        if not keep[r].any():
+            continue
+        omega = speed * RPM
+        kr, cr = K - omega**2 * model.Kc, C + omega * model.G
+        wk = w[r, keep[r]]
+        a = kr[None] - (wk**2)[:, None, None] * M[None] + (1j * wk)[:, None, None] * cr[None]
+        x[r, keep[r]] = np.linalg.solve(a, b[r, keep[r]][..., None])[..., 0]
     return SteadyState(model.dofs, loads.rpm, loads.orders, x)
 
 
@@ -149,12 +157,16 @@ def steady_response(
 
 def receptance(
     model: CrankModel, f_hz: np.ndarray, b: np.ndarray, M: np.ndarray | None = None,
-    C: np.ndarray | None = None, K: np.ndarray | None = None,
+    C: np.ndarray | None = None, K: np.ndarray | None = None, rpm: float = 0.0,
 ) -> np.ndarray:
-    """Complex response vectors X(f) (n_f, ndof) to the load pattern ``b`` (unit amplitude)."""
+    """Complex response vectors X(f) (n_f, ndof) to the load pattern ``b`` (unit amplitude).
+
+    ``rpm``: crank speed of the speed terms (``C + Omega G``, ``K - Omega^2 Kc``).
+    """
+    omega = rpm * RPM
     M = model.M if M is None else M
-    C = model.C if C is None else C
-    K = model.K if K is None else K
+    C = (model.C if C is None else C) + omega * model.G
+    K = (model.K if K is None else K) - omega**2 * model.Kc
     w = 2.0 * np.pi * np.asarray(f_hz, dtype=float)
     a = K[None] - (w**2)[:, None, None] * M[None] + (1j * w)[:, None, None] * C[None]
     rhs = np.broadcast_to(np.asarray(b, dtype=complex), (w.size, model.ndof))

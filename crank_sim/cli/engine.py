@@ -1,0 +1,103 @@
+"""``crank_sim engine``: the full-load (or any load) engine map from the excitation model."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from crank_sim.cli.core import add_model_options, parameters_from_args, parse_range
+
+
+def engine_curve(params, rpm: np.ndarray, load: float) -> dict[str, list[float]]:
+    """Torque, power, IMEP and peak pressure of the excitation model at each speed (rpm)."""
+    from crank_sim.excitation import EngineExcitation
+
+    ex = EngineExcitation(params)
+    indicated = np.array([ex.mean_indicated_torque(r, load) for r in rpm])
+    friction = np.asarray(ex.friction_torque(rpm), dtype=float)
+    brake = indicated - friction
+    p_int, _, _ = ex.operating_point(rpm * np.pi / 30.0, load)
+    return {
+        "rpm": rpm.tolist(), "load": load,
+        "indicated_torque_nm": indicated.tolist(),
+        "friction_torque_nm": friction.tolist(),
+        "brake_torque_nm": brake.tolist(),
+        "power_kw": (brake * rpm * np.pi / 30.0 / 1e3).tolist(),
+        "imep_bar": (indicated * 4.0 * np.pi / ex.displacement / 1e5).tolist(),
+        "peak_pressure_bar": [ex.peak_pressure(load, r) / 1e5 for r in rpm],
+        "intake_pressure_bar": (np.broadcast_to(p_int, rpm.shape) / 1e5).tolist(),
+    }
+
+
+def plot_engine_curve(curve: dict, path: str, dpi: int = 150) -> None:
+    """Brake torque and power over speed (twin axes), peak pressure below."""
+    from crank_sim.studies.common import pyplot, save_figure
+
+    plt = pyplot()
+    fig, (ax, axp) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True,
+                                  gridspec_kw={"height_ratios": [2, 1]})
+    rpm = np.asarray(curve["rpm"])
+    ax.plot(rpm, curve["brake_torque_nm"], "C0", label="brake torque")
+    ax.plot(rpm, curve["indicated_torque_nm"], "C0--", lw=1, label="indicated torque")
+    ax.set_ylabel("torque [N m]")
+    ax2 = ax.twinx()
+    ax2.plot(rpm, curve["power_kw"], "C3", label="brake power")
+    ax2.set_ylabel("power [kW]")
+    lines = ax.get_lines() + ax2.get_lines()
+    ax.legend(lines, [line.get_label() for line in lines], loc="center right")
+    ax.set_title(f"engine map at load {curve['load']:g} (TwinAir: 145 N m at 1900 rpm, "
+                 "62.5 kW at 5500 rpm)")
+    ax.grid(alpha=0.3)
+    axp.plot(rpm, curve["peak_pressure_bar"], "C2")
+    axp.set_ylabel("peak cylinder pressure [bar]")
+    axp.set_xlabel("engine speed [rpm]")
+    axp.grid(alpha=0.3)
+    save_figure(fig, path, dpi=dpi)
+
+
+def cmd_engine(args: argparse.Namespace) -> int:
+    from crank_sim.cli import CliError
+    from crank_sim.parameters import Parameters
+
+    params = parameters_from_args(args)
+    a, b = parse_range(args.rpm_range, "--rpm-range")
+    for value in (a, b):
+        Parameters().updated({"speed_rpm": value})  # range check, names the key
+    if not (b > a and args.step > 0 and (b - a) / args.step <= 10000):
+        raise CliError(f"--rpm-range {args.rpm_range} --step {args.step}: need A < B and "
+                       "at most 10000 points")
+    Parameters().updated({"load": args.load})
+    rpm = np.arange(a, b + 0.5 * args.step, args.step)
+    curve = engine_curve(params, rpm, float(args.load))
+    if args.plot:
+        plot_engine_curve(curve, args.plot)
+    if args.json:
+        print(json.dumps(curve))
+        return 0
+    print(f"{'rpm':>6} {'T_ind [N m]':>11} {'T_brake [N m]':>13} {'P [kW]':>7} "
+          f"{'imep [bar]':>10} {'p_max [bar]':>11}")
+    for i, r in enumerate(rpm):
+        print(f"{r:6.0f} {curve['indicated_torque_nm'][i]:11.1f} "
+              f"{curve['brake_torque_nm'][i]:13.1f} {curve['power_kw'][i]:7.1f} "
+              f"{curve['imep_bar'][i]:10.2f} {curve['peak_pressure_bar'][i]:11.1f}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("engine", help="engine map: torque, power, IMEP, peak pressure vs speed",
+                       description="Mean indicated and brake torque, power, IMEP and peak "
+                                   "cylinder pressure of the excitation model over speed.")
+    p.add_argument("--rpm-range", default="1000:6000", metavar="A:B",
+                   help="speed range, rpm (default 1000:6000)")
+    p.add_argument("--step", type=float, default=250.0, metavar="R",
+                   help="speed step, rpm (default 250)")
+    p.add_argument("--load", type=float, default=1.0, metavar="L",
+                   help="load 0 (motored) .. 1 (full, default)")
+    add_model_options(p)
+    p.add_argument("--plot", metavar="F.png", help="also write a picture of the curves")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object of arrays: rpm, indicated_torque_nm, "
+                        "brake_torque_nm, power_kw, peak_pressure_bar, imep_bar, ...")
+    p.set_defaults(func=cmd_engine)

@@ -1,0 +1,1 @@
+"""Physical quantities derived from the model's motion (torques, bearing forces, stresses)."""
