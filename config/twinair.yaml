@@ -10,23 +10,43 @@
 /**/crank_sim:
   ros__parameters:
     # --- crank train inertia ---
-    m_w: 1.2          # kg, estimate: big-end share of a ~0.45 kg rod (2/3) + pin + web unbalance
+    m_w: 1.2          # kg, estimate: modal (bending) mass of a throw: pin + webs + big end; used
+                      # in M, G and Kc only (not as an unbalance, see m_rot/m_cw)
     R: 0.043          # m, public: stroke 86 mm / 2
-    I_kL: 0.075       # kg m^2, estimate: flywheel (0.05-0.1) + rear crank share; flywheel side
+    I_kL: 0.12        # kg m^2, estimate: flywheel (0.075, range 0.05-0.1) + clutch (0.025) + the
+                      # bench adapter flange and coupling hub (0.02) + rear crank share
     I_kP: 6.0e-3      # kg m^2, estimate: pulley + hub (2.5e-3) + gear + front throw share
     # --- shaft stiffness K_s (paper eq. 2) ---
-    k_nn11: 3.0e8     # N/m, estimate: radial pin stiffness of a short car crank throw
-    k_nn12: 6.0e7     # N/m, estimate: 20 % cross coupling through the middle journal
-    k_nn22: 3.0e8     # N/m, estimate: second throw identical to the first
-    k_tt11: 1.2e8     # N/m, estimate: tangential (web bending) stiffness, softer than radial
-    k_tt12: 2.0e7     # N/m, estimate: ~17 % cross coupling
-    k_tt22: 1.2e8     # N/m, estimate: second throw identical
-    k_t1th: 1.0e6     # N/rad, estimate: web bending taking part in crank twist; lowers the
-                      # condensed torsional stiffness by ~17 % (K_s stays positive definite)
-    k_t2th: 1.0e6     # N/rad, estimate: as k_t1th
+    k_nn11: 1.7e9     # N/m, estimate: radial throw stiffness sized so that the peak firing force
+                      # (~44 kN at 88 bar on the 80.5 mm piston) deflects the pin 24 um inward
+                      # (10-40 um is what a 0.9 L car crank shows); measured: u_n1 -24 um at
+                      # 1900 rpm full load (crank_sim simulate --rpm 1900 --load 1)
+    k_nn12: -3.4e8    # N/m, estimate: 20 % cross coupling through the middle journal; negative
+                      # (K_s entry +3.4e8): a load on one throw tilts the shaft about the middle
+                      # journal, so the other pin deflects the opposite way
+    k_nn22: 1.7e9     # N/m, estimate: second throw identical to the first
+    k_tt11: 8.0e8     # N/m, estimate: tangential (web bending) stiffness, about half the radial;
+                      # peak tangential pin deflection ~32 um under full-load firing
+    k_tt12: -1.2e8    # N/m, estimate: 15 % cross coupling, same sign reasoning as k_nn12
+    k_tt22: 8.0e8     # N/m, estimate: second throw identical
+    k_t1th: 3.0e6     # N/rad, estimate: web bending taking part in crank twist; lowers the
+                      # condensed torsional stiffness by ~17 % (k_t^2 / (k_tt - k_tt12) per throw;
+                      # K_s stays positive definite)
+    k_t2th: 3.0e6     # N/rad, estimate: as k_t1th
     k_thth: 1.2e5     # N m/rad, estimate: two throws (~4e5 each, range 2-6e5) and the
                       # snout in series; puts the first torsional mode at ~670 Hz undamped
     coupling: true    # the paper's coupled model; false = "without coupling" case
+    speed_terms: paper  # the paper's eq. 3 centrifugal term with the total speed, linearised:
+                      # the gyroscopic pair 2 m_w R Omega between u_n and phi_L (docs/model.md);
+                      # full adds Coriolis u_n-u_t and spin softening; none = constant matrices
+    # --- rotating unbalance: centrifugal load U Omega^2, U = m_rot R - m_cw r_cw per crank ---
+    m_rot: 0.75       # kg, estimate: rotating conrod share (2/3 of ~0.45 kg) + pin (0.25) + web
+    m_cw: 0.8         # kg, estimate: counterweight per crank, balancing ~94 % of m_rot R (the
+                      # balance shaft takes the reciprocating first order): U = 1.9e-3 kg m,
+                      # 730 N at 6000 rpm
+    r_cw: 0.038       # m, estimate: counterweight centre of mass radius, just inside R
+    d_journal: 0.048  # m, estimate: main journal of a 0.9 L crank (45-50 mm); shear stress
+                      # 16 T / (pi d^3) from the shaft torque in the studies
     # --- torsional vibration damper (rubber, 1 DOF, paper Fig. 1) ---
     damper: rubber
     I_TVD: 2.0e-3     # kg m^2, estimate: ring 1-3e-3; mass ratio to I_kP 0.33
@@ -41,15 +61,33 @@
     zeta_s: 0.02      # steel crankshaft in oil-film bearings: 1-3 % per mode
     rayleigh_alpha: 0.0   # 1/s, used when damping_model: rayleigh
     rayleigh_beta: 1.0e-5 # s, used when damping_model: rayleigh
-    boundary: driveline
-    k_d: 5.0e3        # N m/rad, estimate: bench cardan shaft + coupling; ~38 Hz driveline mode
-    c_d: 4.0          # N m s/rad, driveline damping ratio ~0.1
+    boundary: dyno    # test bench: flywheel - coupling/cardan shaft - dyno rotor on its PI
+    k_d: 220.0        # N m/rad, estimate: highly flexible rubber coupling in series with the
+                      # cardan shaft. A bench puts the coupling mode below the idle firing
+                      # frequency (800 rpm: order 1 = 13.3 Hz for the 360 deg twin) with margin:
+                      # 7.2 Hz < 0.7 x 13.3 Hz; no mode between 9 and 300 Hz. Costs 38 deg of
+                      # static wind-up at 145 N m, which such couplings are built for
+    c_d: 1.5          # N m s/rad, estimate: rubber coupling, relative damping ~1 (psi), with the
+                      # controller damping the coupling mode gets zeta = 0.20
+    I_dyno: 0.5       # kg m^2, estimate: rotor of an eddy-current / AC dyno for ~100 kW (0.2-0.6)
+    dyno_ki: 70.0     # N m/rad, estimate: speed loop integral gain; with kp a 1.7 Hz, zeta 0.75
+                      # controller mode (bandwidth well below the coupling mode); holds the
+                      # engine torque with a set-point lag ki phi_D = T (2 rad at 145 N m)
+    dyno_kp: 10.0     # N m s/rad, estimate: speed loop proportional gain
     # --- engine excitation ---
     bore: 0.0805      # m, public: 80.5 mm; with the 86 mm stroke 875.4 cm^3
     conrod: 0.145     # m, estimate in the 135-150 mm range; lambda = R/l = 0.297
     compression_ratio: 10.0   # public, 10:1
     m_osc: 0.52       # kg, estimate: piston 0.30 + pin 0.08 + rings 0.02 + 1/3 of the rod
     p_boost_full: 2.1e5       # Pa, estimate: ~1.1 bar boost, needed for 20.8 bar BMEP at 1900 rpm
+    p_intake_wot: 0.97e5      # Pa, full-load intake pressure before the turbo builds boost
+    # engine map: full-load boost p_b(rpm) = p_intake_wot + (p_boost_full - p_intake_wot) r(rpm);
+    # fuel follows the air: heat release = load heat_release_full p_b / p_boost_full
+    boost_onset_rpm: 600.0    # rpm, estimate: turbo starts to spool (smoothstep from here ...
+    boost_full_rpm: 1900.0    # rpm, public: ... to the 145 N m peak torque speed)
+    boost_fade_rpm: 3900.0    # rpm, calibrated: end of the torque plateau
+    boost_fade: 0.17          # 1/krpm, calibrated: power-limited boost above boost_fade_rpm, so
+                              # that 62.5 kW is reached at 5500 rpm and is the power maximum
     p_intake_motored: 0.35e5  # Pa, closed-throttle equivalent at zero load (MultiAir
                               # early intake closing pumps less than a throttle)
     p_exhaust: 1.05e5         # Pa, back pressure at zero load, just above atmospheric
@@ -58,14 +96,18 @@
     exhaust_open: 130.0       # deg after firing TDC: exhaust opens 50 deg before BDC, typical
     blowdown_duration: 70.0   # deg, blow-down mostly over ~20 deg after BDC
     polytropic_n: 1.32        # one exponent for compression and expansion, wall loss folded in
-    heat_release_full: 2030.0 # J, calibrated to 145 N m brake at 1900 rpm (75 % of fuel energy)
+    heat_release_full: 2023.0 # J, calibrated to 145 N m brake at 1900 rpm (75 % of fuel energy)
     wiebe_a: 5.0              # standard; x_b = 0.993 at the end of combustion
     wiebe_m: 2.0              # standard form factor; smooth start of combustion
     combustion_start: -12.0   # deg, calibrated: 50 % burned at 16.5 deg ATDC (knock-limited)
     combustion_duration: 55.0 # deg, calibrated: peak pressure 88 bar at 21.7 deg ATDC
     cylinder2_offset: 360.0   # deg, public: 360 deg twin, cylinder 2 fires one turn later
-    friction_mep: 1.5e5       # Pa, assumption: 1.5 bar FMEP (pumping modelled separately),
-                              # 10.4 N m; indicated 155.6 N m - 10.4 = 145 N m brake
+    friction_mep: 0.97e5      # Pa, FMEP = f0 + f1 N/1000 + f2 (N/1000)^2 with Heywood's fit for
+    friction_mep_krpm: 0.15e5 # Pa   small SI engines at WOT (0.97 + 0.15 N + 0.05 N^2 bar):
+    friction_mep_krpm2: 0.05e5 # Pa  1.43 bar, 10 N m at 1900 rpm; 3.3 bar, 23 N m at 5500 rpm.
+                              # Acts as a mean torque at phi_L, so the coupling carries the brake
+                              # torque: 145 N m at 1900 rpm, 108.5 N m (62.5 kW) at 5500 rpm
+                              # (crank_sim engine)
     # --- run ---
     fs: 20000.0               # Hz, integration and output rate
     speed_rpm: 1000.0         # rpm, initial speed command
@@ -116,6 +158,7 @@
     monitor_rate: 1000.0      # Hz, joint_states for Foxglove/PlotJuggler: 1 message per sample
                               # (passband 0-400 Hz; the viewers handle ~1 kHz of messages well)
     max_catch_up: 0.5         # s, largest lag simulated at once after a stall
+    bench_streams: true       # publish torques (coupling, dyno, shaft) and main-bearing forces
     profile: none             # none | idle | runup | step-load (crank_sim run: --profile)
     # --- UDP output for HIL targets (crank_sim run --udp HOST:PORT) ---
     udp_target: ""            # HOST:PORT, '' = off (UDP is opt-in: no traffic by default)

@@ -263,8 +263,14 @@ class Accelerometer:
         dofs = tuple(model.dofs)
         self._idx = [(dofs.index(f"u_n{i}"), dofs.index(f"u_t{i}")) for i in (1, 2)]
         self._minv = np.linalg.inv(np.asarray(model.M, dtype=float))
-        self._C = np.asarray(model.C, dtype=float)
-        self._K = np.asarray(model.K, dtype=float)
+        n = len(dofs)
+        g, kc = (np.zeros((n, n)) if getattr(model, k, None) is None
+                 else np.asarray(getattr(model, k), dtype=float) for k in ("G", "Kc"))
+        # C, K at rest: a SimulationResult holds them at its run's speed (matrices_rpm)
+        w = float(getattr(model, "matrices_rpm", 0.0)) * RPM
+        self._C = np.asarray(model.C, dtype=float) - w * g
+        self._K = np.asarray(model.K, dtype=float) + w * w * kc
+        self._G, self._Kc = g, kc
 
     def reset(self) -> None:
         """Forget the run: filter state, last sample, noise sequence."""
@@ -277,9 +283,11 @@ class Accelerometer:
     def acceleration(self, block: Any) -> np.ndarray:
         """Ideal acceleration (N,) m/s^2 along the sensing direction at the block samples."""
         q, qd, Q = (np.asarray(x, dtype=float) for x in (block.q, block.qd, block.Q))
-        qdd = (Q - qd @ self._C.T - q @ self._K.T) @ self._minv.T
         t = np.asarray(block.t, dtype=float)
         w = np.asarray(block.rpm, dtype=float) * RPM
+        # M q'' = Q - (C + Omega G) q' - (K - Omega^2 Kc) q at each sample's speed
+        qdd = (Q - qd @ self._C.T - w[:, None] * (qd @ self._G.T) - q @ self._K.T
+               + (w * w)[:, None] * (q @ self._Kc.T)) @ self._minv.T
         if self._prev is not None:
             w_prev, t_prev = self._prev[2] * RPM, self._prev[0]
             wd = np.diff(np.concatenate(([w_prev], w))) / np.diff(np.concatenate(([t_prev], t)))

@@ -484,6 +484,7 @@ class SimulationResult:
     G: np.ndarray | None = None
     Kc: np.ndarray | None = None
     theta: np.ndarray | None = None  # (N,) nominal crank angle in [0, 4 pi), rad
+    matrices_rpm: float = 0.0  # the speed C and K are given at (C + Omega G, K - Omega^2 Kc)
 
     @property
     def real_time_factor(self) -> float:
@@ -544,4 +545,4 @@ def simulate(
     return SimulationResult(
         t=cat("t"), epoch_ns=0, fs=sim.fs, dofs=m.dofs, q=cat("q"), qd=cat("qd"), Q=cat("Q"),
         rpm=cat("rpm"), load=cat("load"), M=M, C=C, K=K, wall_time=wall, G=m.G, Kc=m.Kc,
-        theta=cat("theta"))
+        theta=cat("theta"), matrices_rpm=float(params["speed_rpm"]))

@@ -33,12 +33,12 @@ def test_config_file_equals_built_in_defaults():
 def test_modes_json_has_documented_keys_and_matrices(capsys):
     assert main(["modes", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["dofs"] == ["u_n1", "u_n2", "phi_L", "u_t1", "u_t2", "phi_P", "phi_TVD"]
-    for key in ("M", "K", "C"):
-        assert np.array(out[key]).shape == (7, 7)
+    assert out["dofs"] == ["u_n1", "u_n2", "phi_L", "u_t1", "u_t2", "phi_P", "phi_TVD", "phi_D"]
+    for key in ("M", "K", "C", "G", "Kc"):
+        assert np.array(out[key]).shape == (8, 8)
     assert out["parameters"]["k_thth"] == SPECS["k_thth"].default
     f = out["frequencies_hz"]
-    assert f == sorted(f) and len(f) == len(out["damping_ratios"]) == 7
+    assert f == sorted(f) and len(f) == len(out["damping_ratios"]) == 8
     torsional = [x for x, d in zip(f, out["dominant_dofs"], strict=True) if d.startswith("phi")]
     assert any(400 <= x <= 700 for x in torsional)  # docs/model.md: first torsional 400-700 Hz
 
@@ -46,7 +46,7 @@ def test_modes_json_has_documented_keys_and_matrices(capsys):
 def test_modes_options_change_the_model(capsys):
     main(["modes", "--json", "--damper", "none", "--no-coupling", "--set", "k_thth=2e5"])
     out = json.loads(capsys.readouterr().out)
-    assert len(out["dofs"]) == 6
+    assert len(out["dofs"]) == 7 and "phi_TVD" not in out["dofs"]
     assert out["parameters"]["coupling"] is False
     assert out["M"][2][3] == 0.0
     main(["modes"])
@@ -55,13 +55,18 @@ def test_modes_options_change_the_model(capsys):
 
 def test_simulate_npz_satisfies_the_equation_of_motion(tmp_path):
     out = tmp_path / "run.npz"
-    assert main(["simulate", "--duration", "0.2", "--rpm", "2500", "--load", "0.8",
-                 "--out", str(out)]) == 0
+    assert main(["simulate", "--duration", "0.04", "--rpm", "2500", "--load", "0.8",
+                 "--fs", "100000", "--out", str(out)]) == 0  # 100 kHz: Simpson at 6.6 kHz
     d = np.load(out)
     n = len(d["t"])
-    assert n == 4000 and d["q"].shape == d["qd"].shape == d["Q"].shape == (n, 7)
-    assert list(d["dofs"])[-1] == "phi_TVD"
-    np.testing.assert_allclose(np.diff(d["t"]), 1 / 20000, rtol=1e-9)
+    assert n == 4000 and d["q"].shape == d["qd"].shape == d["Q"].shape == (n, 8)
+    assert list(d["dofs"])[-2:] == ["phi_TVD", "phi_D"]
+    np.testing.assert_allclose(np.diff(d["t"]), 1 / 100000, rtol=1e-9)
+    # C and K are the matrices at the run's speed: C = C0 + Omega G, K = K0 - Omega^2 Kc
+    omega = 2500 * np.pi / 30
+    assert np.abs(d["G"]).max() > 0 and np.allclose(d["G"], -d["G"].T)
+    np.testing.assert_allclose(d["C"] - omega * d["G"], (d["C"] - omega * d["G"]).T,
+                               atol=1e-9 * np.abs(d["C"]).max())
     # M q'' + C q' + K q = Q in integral form over two steps (Simpson):
     # M (qd[k+2] - qd[k]) = int (Q - C qd - K q) dt, with the stored Q.
     dt = d["t"][1] - d["t"][0]
@@ -69,7 +74,7 @@ def test_simulate_npz_satisfies_the_equation_of_motion(tmp_path):
     rhs = dt / 3 * (f[:-2] + 4 * f[1:-1] + f[2:])
     lhs = (d["qd"][2:] - d["qd"][:-2]) @ d["M"].T
     err = np.abs(lhs - rhs).max(axis=0) / np.abs(rhs).max(axis=0)
-    assert err.max() < 1e-2  # Simpson's error at the 2.7 kHz bending mode
+    assert err.max() < 1e-2  # Simpson's error at the 6.6 kHz bending mode
     # and a wrong Q (e.g. without the centrifugal term) would not satisfy it
     bad = f - d["Q"] + d["Q"] * 0.9
     rhs_bad = dt / 3 * (bad[:-2] + 4 * bad[1:-1] + bad[2:])
@@ -98,7 +103,7 @@ def test_simulate_csv_and_sweep_and_json(tmp_path, capsys):
     (["modes", "--set", "zzz=1"], "unknown parameter 'zzz'"),
     (["modes", "--set", "novalue"], "expected KEY=VALUE"),
     (["modes", "--set", "damper=foo"], "one of none, rubber"),
-    (["modes", "--set", "k_nn12=1e9"], "k_nn11, k_nn12, k_nn22"),
+    (["modes", "--set", "k_nn12=2e9"], "k_nn11, k_nn12, k_nn22"),
     (["modes", "--config", "/nonexistent.yaml"], "cannot read"),
     (["modes", "--damper", "bogus"], "invalid choice"),
     (["simulate", "--duration", "0", "--out", "x.npz"], "--duration"),

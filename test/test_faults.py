@@ -132,8 +132,9 @@ def test_misfire_in_a_time_domain_run_and_at_runtime():
         a = np.abs(np.fft.rfft(x[-n:] - x[-n:].mean()))
         return a[4] / a[8]  # order 0.5 over order 1 (bins of 1/8 order)
 
-    assert half_order(simulate(p, 0.7)) < 1e-3
-    assert half_order(simulate(p.updated({"misfire_cylinder": 1}), 0.7)) > 0.05
+    # 1.5 s: the start transient of the 7 Hz bench coupling mode has decayed (e^-14)
+    assert half_order(simulate(p, 1.5)) < 1e-3
+    assert half_order(simulate(p.updated({"misfire_cylinder": 1}), 1.5)) > 0.05
     sim = Simulator(p)
     sim.advance(100)
     sim.reconfigure(p.updated({"misfire_cylinder": 2}))
@@ -152,7 +153,8 @@ def test_study_faults_signatures(tmp_path, capsys):
     assert all(c["f_hz"] < h["f_hz"]
                for c, h in zip(s["crank_stiffness_loss"]["torsional_modes"], ok))
     m = s["misfire"]
-    assert m["ias_half_order_ratio"] > 0.1 > 100 * m["healthy_ias_half_order_ratio"]
+    # healthy: only the encoder noise floor (~1e-3 of the firing orders) between the orders
+    assert m["ias_half_order_ratio"] > 0.1 > 20 * m["healthy_ias_half_order_ratio"]
     assert m["pulley_half_order_ratio"] > 0.1 > 1e6 * m["healthy_pulley_half_order_ratio"]
     # the CLI prints the same study
     assert main(["study", "faults", "--out", str(tmp_path / "cli"), "--json"]) == 0

@@ -87,7 +87,11 @@ def test_encoder_ias_mean_equals_the_speed():
     steady = ias[ias[:, 0] >= 0.1]
     n_cycles = int((steady[-1, 0] - steady[0, 0]) * 2000.0 / 120.0)
     whole = steady[: int(round(n_cycles * 120.0 / 2000.0 * p["encoder_rate"]))]
-    assert whole[:, 1].mean() == pytest.approx(2000.0, rel=2e-4)
+    # the pulley's mean speed over the window: nominal + its mean deviation rate (the bench's
+    # slow controller and coupling modes still settle), from the model's own angle phi_P
+    phi = np.interp(whole[[0, -1], 0], r.t, r.q[:, r.dofs.index("phi_P")])
+    mean_rpm = 2000.0 + (phi[1] - phi[0]) / (whole[-1, 0] - whole[0, 0]) * 30.0 / np.pi
+    assert whole[:, 1].mean() == pytest.approx(mean_rpm, rel=2e-4)
 
 
 def test_encoder_noise_statistics_with_a_seed():

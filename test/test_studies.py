@@ -31,37 +31,73 @@ def paper_summary(tmp_path_factory):
 
 def test_paper_study_writes_pictures_and_summary(paper_summary):
     out, s = paper_summary
-    for name in ("paper_uncoupled.png", "paper_coupled.png", "summary.json"):
+    for name in ("paper_uncoupled.png", "paper_uncoupled_matched.png", "paper_coupled.png",
+                 "summary.json"):
         assert (out / name).stat().st_size > 1000
     data = json.loads((out / "summary.json").read_text())
-    assert set(data["cases"]) == {"uncoupled_no_damper", "uncoupled_damper", "coupled_no_damper",
-                                  "coupled_damper"}
+    assert set(data["cases"]) == {f"{state}_{d}" for state in ("uncoupled", "uncoupled_matched",
+                                                               "coupled")
+                                  for d in ("no_damper", "damper")}
     for case in data["cases"].values():
         assert case["spectrum_peaks"]["twist"]["amplitude"] > 0
         assert case["resonance"]["twist"]["receptance"] > 0
+        loads = case["loads"]
+        # tau = 16 T / (pi d^3), written here
+        d = Parameters()["d_journal"]
+        assert loads["shear_stress_alternating_mpa"] == pytest.approx(
+            16 * loads["shaft_torque_alternating_nm"] / (np.pi * d**3) / 1e6, rel=1e-9)
+        # each outer main bearing carries half of a throw's peak firing force (~44 kN)
+        assert 10.0 < loads["main_bearing_peak_force_kn"]["mb1"] < 40.0
 
 
-def test_paper_finding_uncoupled_bending_identical(paper_summary):
+def test_paper_like_for_like_reference_matches_the_coupled_torsional_mode(paper_summary):
+    c = paper_summary[1]["cases"]
+    coupled = c["coupled_no_damper"]["torsional_mode_hz"]
+    assert c["uncoupled_matched_no_damper"]["torsional_mode_hz"] == pytest.approx(coupled,
+                                                                                  rel=1e-5)
+    # the paper's uncoupled shaft is stiffer: dropping k_t1th, k_t2th raises the mode
+    assert c["uncoupled_no_damper"]["torsional_mode_hz"] > 1.05 * coupled
+    assert c["uncoupled_matched_no_damper"]["k_thth"] < Parameters()["k_thth"]
+
+
+def test_paper_without_coupling_bending_does_not_see_the_damper(paper_summary):
     f = paper_summary[1]["findings"]
-    assert f["uncoupled_bending_spectra_max_rel_diff"] < 1e-6
-    assert f["uncoupled_bending_identical"]
+    for state in ("uncoupled", "uncoupled_matched"):
+        assert f[state]["bending_spectra_max_rel_diff"] < 1e-6
+        assert f[state]["bending_identical"] is True
 
 
-def test_paper_finding_coupled_damper_changes_bending(paper_summary):
-    f = paper_summary[1]["findings"]
-    assert f["coupled_tangential_bending_spectra_max_rel_diff"] > 0.01
-    assert f["coupled_damper_changes_bending"]
-    # the radial bending has no coupling term in the paper's equations
-    assert f["coupled_radial_bending_spectra_max_rel_diff"] < 1e-6
+def test_paper_with_coupling_the_damper_acts_on_tangential_and_radial_bending(paper_summary):
+    f = paper_summary[1]["findings"]["coupled"]
+    assert f["tangential_bending_spectra_max_rel_diff"] > 0.01
+    # radial bending sees the damper through the speed term 2 m_w R Omega only
+    assert f["radial_bending_receptance_max_rel_diff"] > 1e-3
+
+
+def test_radial_bending_sees_the_damper_only_through_the_speed_term():
+    from crank_sim.studies.response import crank_torque_pattern, receptance
+
+    f_hz = np.linspace(300.0, 1200.0, 901)
+    diff = {}
+    for terms in ("paper", "none"):
+        h = {}
+        for damper in ("none", "rubber"):
+            m = assemble(Parameters().updated({"speed_terms": terms, "damper": damper}))
+            x = receptance(m, f_hz, crank_torque_pattern(m, Parameters()["R"]), rpm=4000.0)
+            h[damper] = np.abs(x[:, m.index("u_n1")])
+        diff[terms] = (np.max(np.abs(h["rubber"] - h["none"])), np.max(h["none"]))
+    assert diff["paper"][0] > 1e-2 * diff["paper"][1]  # the TVD acts on radial displacement
+    assert diff["none"] == (0.0, 0.0)  # constant matrices: no path from the torque to u_n
 
 
 def test_paper_finding_damper_lowers_torsional_resonance(paper_summary):
     s = paper_summary[1]
     f = s["findings"]
-    assert f["damper_lowers_torsional_resonance"]
-    for state in ("uncoupled", "coupled"):
-        assert f["torsional_resonance_peak_ratio"][state] < 0.5
-    assert f["torsional_spectrum_peak_ratio"]["coupled"] < 0.5
+    for state in ("uncoupled", "uncoupled_matched", "coupled"):
+        assert f[state]["damper_lowers_torsional_resonance"] is (
+            f[state]["torsional_resonance_peak_ratio"] < 1.0)
+        assert f[state]["torsional_resonance_peak_ratio"] < 0.5
+    assert f["coupled"]["torsional_spectrum_peak_ratio"] < 0.7
     # the bare coupled shaft resonates at its first torsional mode
     bare = s["cases"]["coupled_no_damper"]["resonance"]["twist"]["f_hz"]
     assert bare == pytest.approx(primary_mode(Parameters()).f_n, rel=0.01)

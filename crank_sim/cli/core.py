@@ -101,8 +101,8 @@ def write_npz(path: Path, result, extra_streams: dict | None = None) -> None:
     with _open_output(path, "wb") as fh:
         np.savez(fh, t=result.t, q=result.q, qd=result.qd, Q=result.Q, rpm=result.rpm,
                  load=result.load, dofs=np.array(result.dofs), M=result.M, C=result.C,
-                 K=result.K, G=result.G, Kc=result.Kc, fs=result.fs, epoch_ns=result.epoch_ns,
-                 **streams_npz)
+                 K=result.K, G=result.G, Kc=result.Kc, matrices_rpm=result.matrices_rpm,
+                 fs=result.fs, epoch_ns=result.epoch_ns, **streams_npz)
 
 
 def write_csv(path: Path, result) -> None:

@@ -33,7 +33,7 @@ from crank_sim.studies.response import receptance, steady_response
 FRF_HZ = np.linspace(20.0, 1500.0, 2961)
 #: Cycles of the constant-speed IAS record (order resolution 1 / (2 cycles)).
 IAS_CYCLES = 8
-SETTLE_S = 0.4
+SETTLE_S = 1.2  #: s: the 7 Hz bench coupling mode (zeta 0.2) decays by e^-11 first
 
 
 def pulley_receptance(params: Parameters, f_hz: np.ndarray = FRF_HZ) -> np.ndarray:
@@ -50,7 +50,7 @@ def torsional_modes(params: Parameters) -> list[dict[str, float | str]]:
     out = []
     for m in damped_modes(model):
         share = sum(e for d, e in zip(model.dofs, m.energy_fraction)
-                    if d.startswith("phi") and d != "phi_L")
+                    if d.startswith("phi") and d not in ("phi_L", "phi_D"))  # not the bench
         if share > 0.5:
             out.append({"f_hz": m.frequency_hz, "zeta": m.damping_ratio,
                         "dominant": m.dominant(model.dofs)})
