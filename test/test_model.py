@@ -255,3 +255,86 @@ def test_radial_mode_shapes_follow_the_cross_stiffness_sign(k12):
     F[m.index("u_n1")] = 1e4
     q = np.linalg.solve(m.K, F)
     assert np.sign(q[m.index("u_n2")]) == sign
+
+
+def _kinetic_energy(p, q, qd, omega):
+    """T of the two pin masses m_w at radius R plus I_kL, written from the kinematics in the
+    rotating frame: v_r = u_n' - u_t psi, v_t = u_t' + (R + u_n) psi, psi = omega + phi_L'.
+    q, qd = (u_n1, u_n2, phi_L, u_t1, u_t2)."""
+    m, r = p["m_w"], p["R"]
+    psi = omega + qd[2]
+    t = 0.5 * p["I_kL"] * psi**2
+    for un, ut in ((0, 3), (1, 4)):
+        vr = qd[un] - q[ut] * psi
+        vt = qd[ut] + (r + q[un]) * psi
+        t += 0.5 * m * (vr**2 + vt**2)
+    return t
+
+
+def test_speed_terms_equal_an_independent_lagrangian_linearisation():
+    """G = (A - A')/Omega with A_ij = d2T/(dqd_i dq_j), Kc = (d2T/dq_i dq_j)/Omega^2 and
+    M = d2T/(dqd_i dqd_j), by finite differences of T (exact for a quadratic), against the
+    assembled 'full' model; 'paper' keeps only the u_n - phi_L pair, 'none' nothing."""
+    p = P
+    omega = 400.0
+    dofs = ("u_n1", "u_n2", "phi_L", "u_t1", "u_t2")
+    z = np.zeros(5)
+    h = 1.0  # T is quadratic: central differences are exact, larger h only cuts round-off
+
+    def d2(f, i, j, wrt):  # central second difference of f(q, qd) at 0
+        def shifted(si, sj):
+            q, qd = z.copy(), z.copy()
+            for k, s in ((i, si), (j, sj)):
+                (q if wrt[k == j] == "q" else qd)[k] += s * h
+            return f(q, qd)
+        return (shifted(1, 1) - shifted(1, -1) - shifted(-1, 1) + shifted(-1, -1)) / (4 * h * h)
+
+    T = lambda q, qd: _kinetic_energy(p, q, qd, omega)  # noqa: E731
+    A = np.array([[d2(T, i, j, ("qd", "q")) for j in range(5)] for i in range(5)])
+    B = np.array([[d2(T, i, j, ("q", "q")) for j in range(5)] for i in range(5)])
+    Mh = np.array([[d2(T, i, j, ("qd", "qd")) for j in range(5)] for i in range(5)])
+    m = assemble(p.updated({"speed_terms": "full"}), damper="none", boundary="free")
+    idx = [m.index(d) for d in dofs]
+    sub = np.ix_(idx, idx)
+    scale = p["m_w"] * p["R"]
+    np.testing.assert_allclose(m.G[sub], (A - A.T) / omega, atol=1e-6 * scale)
+    np.testing.assert_allclose(m.Kc[sub], B / omega**2, atol=1e-6 * p["m_w"])
+    np.testing.assert_allclose(m.M[sub], Mh, atol=1e-6 * scale)
+    assert m.G[m.index("u_n1"), m.index("phi_L")] == pytest.approx(-2 * scale)  # sign check
+    paper = assemble(p, damper="none", boundary="free")
+    keep = np.zeros((m.ndof, m.ndof), dtype=bool)
+    for un in ("u_n1", "u_n2"):
+        keep[m.index(un), m.index("phi_L")] = keep[m.index("phi_L"), m.index(un)] = True
+    np.testing.assert_allclose(paper.G, np.where(keep, m.G, 0.0), atol=1e-15)
+    assert not paper.Kc.any()
+    assert not assemble(p, coupling=False).G.any()
+    none = assemble(p.updated({"speed_terms": "none"}))
+    assert not none.G.any() and not none.Kc.any() and not none.speed_dependent
+
+
+def test_full_speed_terms_split_an_isotropic_throw_into_whirl_frequencies():
+    """Jeffcott rotor seen from the rotating frame: an isotropic throw (k_nn = k_tt, mass
+    m_w, no coupling) has natural frequencies w0 - Omega and w0 + Omega (closed form)."""
+    k = 8.0e8
+    p = P.updated({"k_nn11": k, "k_nn22": k, "k_tt11": k, "k_tt22": k, "k_nn12": 0.0,
+                   "k_tt12": 0.0, "speed_terms": "full"})
+    m = assemble(p, coupling=False, damper="none")
+    w0 = np.sqrt(k / p["m_w"])
+    omega = 600.0
+    f = natural_frequencies(m, omega) * 2 * np.pi
+    for w in (w0 - omega, w0 + omega):
+        assert np.sum(np.isclose(f, w, rtol=1e-9)) == 2  # both throws
+    f_rest = natural_frequencies(m) * 2 * np.pi
+    assert np.sum(np.isclose(f_rest, w0, rtol=1e-9)) == 4
+    # with the paper's terms only (no coupling) nothing depends on the speed
+    q = assemble(p.updated({"speed_terms": "paper"}), coupling=False, damper="none")
+    np.testing.assert_allclose(natural_frequencies(q, omega), natural_frequencies(q), rtol=1e-12)
+
+
+def test_paper_speed_term_moves_the_coupled_modes_with_speed():
+    m = assemble(P)
+    rest, fast = natural_frequencies(m), natural_frequencies(m, 6000 * np.pi / 30)
+    assert np.max(np.abs(fast - rest) / np.maximum(rest, 1.0)) > 1e-6
+    none = assemble(P.updated({"speed_terms": "none"}))
+    np.testing.assert_allclose(natural_frequencies(none, 600.0), natural_frequencies(none),
+                               rtol=1e-12)

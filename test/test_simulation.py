@@ -105,3 +105,37 @@ def test_free_boundary_starts_static_without_rigid_motion(damper):
     residual = m.K @ q - Qm  # statics in the complement: only a rigid-body part remains
     Pm = sim._P
     assert np.linalg.norm(Pm.T @ residual) < 1e-6 * np.linalg.norm(Pm.T @ Qm)  # was 0.5
+
+
+def test_pin_deflection_under_the_firing_peak_is_that_of_a_small_car_crank():
+    """Radial pin deflection under the ~44 kN firing peak at 1900 rpm full load: 10-40 um
+    inward (a 0.9 L crank), the static part from K_s alone: F / (k11 - k12^2 / k22)."""
+    from crank_sim.simulation import simulate
+
+    p = P.updated({"speed_rpm": 1900.0, "load": 1.0})
+    r = simulate(p, 0.3)
+    un = r.q[r.t > 0.1, r.dofs.index("u_n1")]
+    assert -40e-6 < un.min() < -10e-6
+    k_eff = P["k_nn11"] - P["k_nn12"] ** 2 / P["k_nn22"]
+    assert un.min() == pytest.approx(-44e3 / k_eff, rel=0.25)  # quasi-static below 5 kHz
+
+
+def test_encoder_ias_at_1000_rpm_full_load_is_dominated_by_the_firing_order():
+    """The bench coupling mode (7.2 Hz) lies below order 1 (16.7 Hz) and is not what the
+    IAS shows: the largest line is an integer engine order, the coupling line is small."""
+    from crank_sim.sensors import EncoderIAS, result_blocks
+    from crank_sim.simulation import simulate
+
+    p = P.updated({"speed_rpm": 1000.0, "load": 1.0, "fs": 10000.0})
+    r = simulate(p, 3.0)
+    enc = EncoderIAS(p, r)
+    ias = np.vstack([x for x in (enc.process(b) for b in result_blocks(r)) if len(x)])
+    steady = ias[ias[:, 0] >= 1.2 - 1e-9]  # whole cycles of 0.12 s after the start transient
+    steady = steady[: int(round(15 * 0.12 * p["encoder_rate"]))]
+    amp = np.abs(np.fft.rfft(steady[:, 1] - steady[:, 1].mean())) * 2 / len(steady)
+    orders = np.arange(amp.size) / (2 * 15)  # 15 cycles of 720 deg: bins of 1/30 order
+    top = orders[np.argmax(amp)]
+    assert top == pytest.approx(round(top)) and top >= 1
+    coupling = amp[np.argmin(np.abs(orders - 7.2 * 60 / 1000))]
+    assert coupling < 0.05 * amp.max()
+    assert 100.0 < np.ptp(steady[:, 1]) < 600.0  # rpm peak to peak (README: 397)
