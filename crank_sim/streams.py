@@ -240,7 +240,8 @@ def column_unit(name: str) -> str:
     if name.startswith("u_"):
         return "m"
     return ""
-SENSOR_COLUMNS = {TOPIC_ENCODER_IAS: ENCODER_COLUMNS, TOPIC_ACCELEROMETER: ACCELEROMETER_COLUMNS}
+
+
 #: Bench streams, published every block: torques (N m) and main-bearing forces (N); the
 #: columns are defined with their formulas in crank_sim.physics.outputs.
 TORQUE_COLUMNS = (TIME_COLUMN, "coupling_torque", "dyno_torque", "shaft_torque")
