@@ -35,6 +35,7 @@
         <curve name="/crank/joint_states/phi_L/position" color="#1f77b4" />
         <curve name="/crank/joint_states/phi_P/position" color="#d62728" />
         <curve name="/crank/joint_states/phi_TVD/position" color="#1ac938" />
+        <curve name="/crank/joint_states/phi_D/position" color="#ff7f0e" />
        </plot>
       </DockArea>
      </DockSplitter>

@@ -222,7 +222,7 @@ def test_random_metadata_yaml_is_survived(tmp_path, cmd):
 # ------------------------------------------------------------------ 7: exit codes, options
 def test_run_with_a_non_pd_config_exits_2(tmp_path):
     cfg = tmp_path / "nonpd.yaml"
-    cfg.write_text("/**:\n  ros__parameters:\n    k_nn12: 9.0e8\n")
+    cfg.write_text("/**:\n  ros__parameters:\n    k_nn12: 2.0e9\n")
     for cmd in ("simulate", "modes", "run"):
         extra = {"simulate": ["--duration", "0.01", "--out", str(tmp_path / "a.npz")],
                  "modes": [], "run": ["--duration", "1", "--no-spectrum"]}[cmd]

@@ -81,7 +81,7 @@ def times(blocks):
 def test_block_layout_labels_and_time_reference(rig):
     assert rig.spin_until(lambda: len(rig.blocks["transverse"]) >= 3 and rig.epoch)
     cols, block = rig.blocks["angular"][0]
-    assert cols == ("t", "phi_L", "phi_P", "phi_TVD") and block.shape == (200, 4)
+    assert cols == ("t", "phi_L", "phi_P", "phi_TVD", "phi_D") and block.shape == (200, 5)
     cols, block = rig.blocks["transverse"][0]
     assert cols == ("t", "u_n1", "u_n2", "u_t1", "u_t2") and block.shape == (200, 5)
     epoch = rig.epoch[0]
@@ -94,8 +94,8 @@ def test_block_layout_labels_and_time_reference(rig):
                                         raw.append, SENSOR_QOS)
     assert rig.spin_until(lambda: raw)
     dims = raw[0].layout.dim
-    assert [d.label for d in dims] == ["sample", "t,phi_L,phi_P,phi_TVD"]
-    assert [(d.size, d.stride) for d in dims] == [(200, 800), (4, 4)]
+    assert [d.label for d in dims] == ["sample", "t,phi_L,phi_P,phi_TVD,phi_D"]
+    assert [(d.size, d.stride) for d in dims] == [(200, 1000), (5, 5)]
     assert raw[0].layout.data_offset == 0 and len(raw[0].data) == 800
     rig.probe.destroy_subscription(sub)
 
@@ -151,7 +151,7 @@ def test_invalid_parameters_refused_with_reason(rig):
     assert not res.successful and "k_thth" in res.reason
     res = node.set_parameters([Parameter("damper", value="magic")])[0]
     assert not res.successful and "none, rubber, wideband, viscous" in res.reason
-    res = node.set_parameters([Parameter("k_nn12", value=9e8)])[0]
+    res = node.set_parameters([Parameter("k_nn12", value=2e9)])[0]
     assert not res.successful and "positive definite" in res.reason
     res = node.set_parameters([Parameter("fs", value=10000.0)])[0]
     assert not res.successful and "cannot change while running" in res.reason
@@ -164,10 +164,10 @@ def test_runtime_damper_change_keeps_time_continuous(rig):
     assert rig.spin_until(lambda: len(rig.blocks["angular"]) >= 5)
     node = rig.node
     assert node.set_parameters([Parameter("damper", value="none")])[0].successful
-    assert rig.spin_until(lambda: any(len(c) == 3 for c, _ in rig.blocks["angular"][-3:]))
+    assert rig.spin_until(lambda: any("phi_TVD" not in c for c, _ in rig.blocks["angular"][-3:]))
     assert node.set_parameters([Parameter("damper", value="wideband"),
                                 Parameter("c_TVD", value=2.0)])[0].successful
-    assert rig.spin_until(lambda: rig.blocks["angular"][-1][0][-1] == "phi_TVD2")
+    assert rig.spin_until(lambda: "phi_TVD2" in rig.blocks["angular"][-1][0])
     blocks = rig.blocks["transverse"]
     n = np.rint(times(blocks) * 20000.0)
     assert np.all(np.diff(n) == 1)
@@ -298,7 +298,7 @@ def test_sensor_streams_appear_when_enabled_at_runtime(rig):
 def test_params_file_is_loaded_with_the_documented_key(tmp_path, ros_domain):
     cfg = tmp_path / "p.yaml"
     text = (ROOT / "config" / "twinair.yaml").read_text()
-    cfg.write_text(text.replace("k_d: 5.0e3", "k_d: 7.5e3").replace("damper: rubber",
+    cfg.write_text(text.replace("k_d: 220.0", "k_d: 7.5e3").replace("damper: rubber",
                                                                   "damper: wideband"))
     ctx = rclpy.context.Context()
     rclpy.init(args=["--ros-args", "--params-file", str(cfg)], context=ctx,
@@ -306,7 +306,7 @@ def test_params_file_is_loaded_with_the_documented_key(tmp_path, ros_domain):
     try:
         node = SimulatorNode(context=ctx)
         assert node.get_parameter("k_d").value == 7500.0
-        assert node.sim.model.dofs[-1] == "phi_TVD2" and node.parameter_state == "ok"
+        assert "phi_TVD2" in node.sim.model.dofs and node.parameter_state == "ok"
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
@@ -323,7 +323,7 @@ def test_console_script_sigterm_and_broken_params_file(tmp_path, ros_domain):
     assert "Traceback" not in res.stderr
     proc = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
     try:
-        assert "simulating 7 DOF" in proc.stderr.readline()
+        assert "simulating 8 DOF" in proc.stderr.readline()
         time.sleep(0.5)
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=20) == 0
