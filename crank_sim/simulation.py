@@ -16,7 +16,8 @@ The generalised load (docs/model.md, linearised) at each sample is::
 The matrices depend on the speed (``C + Omega G``, ``K - Omega^2 Kc``). At
 constant speed the discretisation is exact; on a ramp the block is cut into
 segments over which the speed changes by at most :data:`SPEED_STEP_RPM`, each
-discretised at its mid-segment speed (cached, ~0.4 ms per new speed).
+discretised at the grid speed nearest its middle (cached, ~0.4 ms per new speed),
+with the remaining speed terms corrected in a second pass.
 
 With the ``free`` boundary the integrator runs in the M-orthogonal complement
 of the rigid rotation, which removes the mean torque and the rigid-body drift.
@@ -38,12 +39,14 @@ from crank_sim.progress import ambient as ambient_progress
 from crank_sim.streams import sample_times
 
 RPM = 2.0 * np.pi / 60.0  # rad/s per rpm
-#: Largest speed change (rpm) within one discretisation segment on a ramp; with the
-#: frozen-speed correction (Simulator._integrate) the error is ~1e-7 relative RMS
-#: against DOP853 with the time-varying matrices on 1e3-1e4 rpm/s ramps (test_integrator).
-SPEED_STEP_RPM = 20.0
+#: Speed grid and largest speed change (rpm) of one discretisation segment on a ramp:
+#: segments are discretised at the grid speed nearest their middle and the frozen-speed
+#: correction (Simulator._integrate) takes the rest; against DOP853 with the time-varying
+#: matrices the error is <= 1.5e-8 (paper) and 1.2e-6 (full) relative RMS on 1e3-1e4 rpm/s
+#: ramps (test_integrator), and a 1000 rpm/s ramp re-discretises every 50 ms.
+SPEED_STEP_RPM = 50.0
 #: Shortest segment, s: bounds the re-discretisations (~0.4 ms each) per block on
-#: very steep ramps (> 10000 rpm/s), where the speed step then grows beyond 20 rpm.
+#: very steep ramps (> 25000 rpm/s), where the speed step then grows beyond 50 rpm.
 MIN_SEGMENT_S = 2e-3
 #: Parameters the engine excitation depends on (geometry, thermodynamics, misfire).
 EXCITATION_KEYS = tuple(s.name for s in PARAMETERS if s.group in ("engine", "fault")) + ("R",)
@@ -357,7 +360,10 @@ class Simulator:
         n = max(int(SPEED_STEP_RPM * RPM / rate * self.fs), int(np.ceil(MIN_SEGMENT_S * self.fs)))
         n = min(remaining, max(1, n))
         mid, _, _ = _ramp(w0, target, rate, np.array([0.5 * n / self.fs]))
-        self._use_integrator(float(mid[0]))
+        # on a grid of SPEED_STEP_RPM, so the next segments reuse the discretisation
+        # (the correction pass covers the offset: <= SPEED_STEP_RPM from any sample)
+        grid = SPEED_STEP_RPM * RPM
+        self._use_integrator(float(np.round(mid[0] / grid) * grid))
         return n
 
     def _advance_segment(self, nsamples: int) -> Block:
@@ -432,10 +438,15 @@ class Simulator:
         x = pos - i
         w = np.stack([(x - 1) * (x - 2) * (x - 3) / -6.0, x * (x - 2) * (x - 3) / 2.0,
                       x * (x - 1) * (x - 3) / -2.0, x * (x - 1) * (x - 2) / 6.0], axis=1)
-        qg = sum(w[:, [j]] * known_q[i + j] for j in range(4))
-        qdg = sum(w[:, [j]] * known_qd[i + j] for j in range(4))
         m, om, om_s = self.model, kin.omega[:, None], self._omega_s
-        return -(om - om_s) * (qdg @ m.G.T) + (om * om - om_s * om_s) * (qg @ m.Kc.T)
+        out = np.zeros((len(pos), m.ndof))
+        for mat, known, factor in ((m.G, known_qd, -(om - om_s)),
+                                   (m.Kc, known_q, om * om - om_s * om_s)):
+            cols = np.flatnonzero(np.any(mat, axis=0))  # G, Kc are sparse: few coordinates
+            if cols.size:
+                x = sum(w[:, [j]] * known[i + j][:, cols] for j in range(4))
+                out += factor * (x @ mat[:, cols].T)
+        return out
 
     def _reduced(self, loads: np.ndarray, per_step: np.ndarray | None = None,
                  switches: list | tuple = ()) -> tuple:

@@ -32,7 +32,7 @@ def test_live_run_bag_is_complete_and_continuous(tmp_path, ros_domain):
         for conn, _, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
             assert [d.label for d in msg.layout.dim] == ["sample", "t,phi_L,phi_P,phi_TVD,phi_D"]
-            times.append(np.asarray(msg.data).reshape(-1, 4)[:, 0])
+            times.append(np.asarray(msg.data).reshape(-1, 5)[:, 0])
     # every block the simulator published was recorded
     assert counts["/crank/angular_displacement"] == published, (counts, published)
     assert counts["/crank/transverse_displacement"] == counts["/crank/angular_displacement"]

@@ -96,7 +96,7 @@ def test_block_layout_labels_and_time_reference(rig):
     dims = raw[0].layout.dim
     assert [d.label for d in dims] == ["sample", "t,phi_L,phi_P,phi_TVD,phi_D"]
     assert [(d.size, d.stride) for d in dims] == [(200, 1000), (5, 5)]
-    assert raw[0].layout.data_offset == 0 and len(raw[0].data) == 800
+    assert raw[0].layout.data_offset == 0 and len(raw[0].data) == 1000
     rig.probe.destroy_subscription(sub)
 
 
