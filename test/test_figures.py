@@ -129,12 +129,11 @@ def test_tune_damper_and_faults_axes(tmp_path, saved):
     assert "µm" in tune_units and "mrad" in tune_units
 
 
-# Issue 9 (the physics/paper rework) adds the paper figure's y-axis labels.
-@pytest.mark.xfail(reason="paper figure y-axis labels come with issue 9", strict=False)
 def test_paper_figure_axes(tmp_path, saved):
     assert main(["study", "paper", "--out", str(tmp_path), "--rpm", "3000", "--duration", "1",
                  "--fs", "5000", "--format", "pdf"]) == 0
     assert (tmp_path / "paper_coupled.pdf").exists()
+    assert len(saved) == 3  # uncoupled, uncoupled with matched k_thth, coupled
     for path, axes, _ in saved:
         assert not check_labels(axes), (path, check_labels(axes))
 

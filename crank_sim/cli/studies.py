@@ -132,7 +132,7 @@ def cmd_study_paper(args: argparse.Namespace) -> int:
         raise _error(f"--duration {args.duration:g}: allowed (0, 600] s")
     Parameters().updated({"fs": args.fs})
     out = _out_dir(args.out)
-    with _figure_options(args), progress.task("study paper", total=4, unit="case"):
+    with _figure_options(args), progress.task("study paper", total=6, unit="case"):
         s = paper.run(params, out, rpm=rpm, sweep=sweep, load=load, duration=args.duration,
                       fs=args.fs)
     if args.json:

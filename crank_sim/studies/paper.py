@@ -139,8 +139,8 @@ def run(
 ) -> dict[str, Any]:
     """Run the six cases; write ``paper_<state>.png`` per state and ``summary.json``.
 
-    ``rpm`` given: constant speed (``duration`` default 4 s, the first 1 s
-    discarded); else the run-up ``sweep`` (default 1000-6000 rpm over 10 s).
+    ``rpm`` given: constant speed (``duration`` default 4 s, the first 1 s or half
+    of a shorter run discarded); else the run-up ``sweep`` (default 1000-6000 rpm over 10 s).
     The "damper on" cases use ``params['damper']`` (rubber if it is 'none').
     Returns the summary dict.
     """
@@ -148,7 +148,8 @@ def run(
     damper = params["damper"] if params["damper"] != "none" else "rubber"
     base = params.updated({"fs": fs, "load": load, **({"speed_rpm": rpm} if rpm else {})})
     if rpm:
-        duration, settle, run_sweep = duration or 4.0, 1.0, None
+        duration = duration or 4.0  # the first second (at most half the run) is discarded
+        settle, run_sweep = min(1.0, 0.5 * duration), None
     else:
         duration, settle, run_sweep = duration or 10.0, 0.0, tuple(sweep)
     rpm_ref = rpm or 0.5 * (sweep[0] + sweep[1])
@@ -254,4 +255,4 @@ def _plot(pair: list[dict[str, Any]], damper: str, state: str, lo: float, hi: fl
     fig.suptitle(f"Torsional (left) and bending (middle, right) displacement, {kind}",
                  fontsize=11)
     fig.tight_layout()
-    save_figure(fig, path, dpi=150)
+    save_figure(fig, path)
