@@ -184,7 +184,9 @@ def test_sensors_against_independent_references_and_reproducible():
     acc = feed(Accelerometer(quiet, r), result_blocks(r, 999))
     np.testing.assert_allclose(acc[:, 0], r.t, rtol=0, atol=1e-12)
     ref = bearing_acceleration_by_differences(r, np.radians(gamma))
-    inner = slice(2, -2)
+    # after the start: the 4-7 kHz bending modes ring briefly (zeta 0.02: 1.3 ms decay),
+    # which the differences at 50 kHz would not resolve to 5e-4
+    inner = slice(int(0.02 * p["fs"]), -2)
     scale = np.abs(ref[inner]).max()
     assert scale > 1.0  # m/s^2
     assert np.abs(acc[inner, 1] - ref[inner]).max() < 2e-4 * scale  # measured 2e-5

@@ -227,8 +227,10 @@ def test_crank_sim_run_cross_process_streams_and_sigint(tmp_path, ros_domain):
     assert proc.returncode == 0, out
 
 
-# monitor off: 5000 JointState/s in this one-process rig would starve the probe (a /clock test)
-@pytest.mark.parametrize("rig", [{"time_scale": 5.0, "monitor_rate": 0.0}], indirect=True)
+# monitor and bench streams off: 5000 JointState/s and 1000 more blocks/s in this one-process
+# rig would starve the probe (this is a /clock test)
+@pytest.mark.parametrize("rig", [{"time_scale": 5.0, "monitor_rate": 0.0,
+                                  "bench_streams": False}], indirect=True)
 def test_faster_than_real_time_publishes_clock(rig):
     from rosgraph_msgs.msg import Clock
 
