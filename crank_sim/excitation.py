@@ -149,6 +149,22 @@ class EngineExcitation:
         c = c * (FOUR_PI / n) ** np.arange(3, -1, -1)[:, None, None]  # local u in [0, 1)
         self._coef = np.ascontiguousarray(c.transpose(2, 0, 1).reshape(12, n))  # (12, n)
 
+    def _kernel_arrays(self, unbalance: float) -> dict:
+        """The constants of :func:`crank_sim.solver.kernels.generalised_loads` (cached)."""
+        cached = getattr(self, "_kernel_cache", None)
+        if cached is None or cached["unbalance"] != unbalance:
+            engine = np.array([self.lam, self.R, self.area, self.p_cc, self.m_osc, self.p_int0,
+                               self.p_wot, self.p_boost_full, self.p_exh0, self.dp_exh,
+                               self.q_full, unbalance, self.displacement])
+            cached = self._kernel_cache = {
+                "unbalance": unbalance, "coef": self._coef, "inv_h": float(self._inv_h),
+                "offsets": np.ascontiguousarray(self.offsets, dtype=float),
+                "scale": np.ascontiguousarray(self.scale, dtype=float),
+                "same_pin": self._same_pin, "engine": engine,
+                "boost": np.array(self._boost, dtype=float),
+                "fmep": np.array(self._fmep, dtype=float)}
+        return cached
+
     # --- engine map -------------------------------------------------------------------------
     def boost_ratio(self, rpm: ArrayLike) -> np.ndarray:
         """Share of the boost increment p_boost_full - p_intake_wot reached at full load.

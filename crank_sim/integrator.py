@@ -27,6 +27,8 @@ import math
 import numpy as np
 from scipy import linalg, signal
 
+from crank_sim.solver import kernels
+
 #: (substeps, hold order) -> load grid nodes around step [k, k+1], in grid units.
 HOLDS = {
     (1, 1): (0, 1),
@@ -263,8 +265,21 @@ class BlockIntegrator:
         for j in range(self.lookback + self.lookahead + 1):
             yield j, rows[j:j + (nsteps - 1) * s + 1:s]
 
+    def _kernel_arrays(self) -> dict:
+        """The modal arrays in the compiled kernel's layout (real/imaginary parts), cached."""
+        cached = getattr(self, "_kernel_cache", None)
+        if cached is None:
+            c = np.ascontiguousarray
+            cached = self._kernel_cache = {
+                "nm": self._pole.size, "pr": c(self._vinv_b.real.T), "pi": c(self._vinv_b.imag.T),
+                "gr": c(self._fir.real), "gi": c(self._fir.imag), "polr": c(self._pole.real),
+                "poli": c(self._pole.imag), "out": c(self._out)}
+        return cached
+
     def _step_modal(self, loads: np.ndarray, nsteps: int, direct: np.ndarray | None
                     ) -> np.ndarray:
+        if kernels.compiled() is not None:
+            return kernels.modal_step(self, loads, nsteps, direct)
         nm = self._pole.size
         wr = sum(rows @ self._W[j] for j, rows in self._taps(loads, nsteps))
         w = wr[:, :nm] + 1j * wr[:, nm:]  # modal input of every step

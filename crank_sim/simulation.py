@@ -36,6 +36,7 @@ from crank_sim.integrator import DEFAULT_HOLD, BlockIntegrator
 from crank_sim.model import CrankModel, assemble
 from crank_sim.parameters import PARAMETERS, Parameters
 from crank_sim.progress import ambient as ambient_progress
+from crank_sim.solver import kernels
 from crank_sim.streams import sample_times
 
 RPM = 2.0 * np.pi / 60.0  # rad/s per rpm
@@ -282,6 +283,13 @@ class Simulator:
     def loads(self, kin: _Kinematics) -> np.ndarray:
         """Generalised load Q (N, ndof) for given crank kinematics (N and N m)."""
         p = self.params
+        if kernels.compiled() is not None:
+            Q = kernels.generalised_loads(self.excitation, kin.theta, kin.omega, kin.omega_dot,
+                                          kin.load, self._mr, self._idx, self._unbalance)
+            if self._P is not None:
+                r = self.model.rigid
+                Q -= np.outer(Q @ r, self._mr) / (r @ self._mr)
+            return Q
         pins = self.excitation.pin_forces(kin.theta, kin.omega, kin.omega_dot, kin.load)
         n1, n2, t1, t2, phil = self._idx
         Q = -np.outer(kin.omega_dot, self._mr)

@@ -13,3 +13,17 @@ def ros_domain() -> Iterator[int]:
     domain = reserve_domain_id()
     yield domain
     release_domain_id(domain)
+
+
+@pytest.fixture(params=("numpy", "numba"))
+def kernel(request) -> Iterator[str]:
+    """Run the test once with each kernel (crank_sim.solver.kernels); yields its name.
+
+    Accuracy modules use it as ``pytestmark = pytest.mark.usefixtures("kernel")``.
+    """
+    from crank_sim.solver import kernels
+
+    with kernels.using(request.param):
+        if request.param == "numba":
+            assert kernels.active() == "numba", "numba is pinned: its kernels must compile"
+        yield request.param

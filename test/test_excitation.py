@@ -9,6 +9,8 @@ from scipy.integrate import solve_ivp
 from crank_sim.excitation import EngineExcitation
 from crank_sim.parameters import Parameters
 
+pytestmark = pytest.mark.usefixtures("kernel")  # each test with numpy and numba kernels
+
 P = Parameters()
 R, L_ROD, BORE = P["R"], P["conrod"], P["bore"]
 AREA = np.pi / 4 * BORE**2

@@ -9,6 +9,8 @@ from crank_sim.model import assemble
 from crank_sim.parameters import Parameters
 from crank_sim.simulation import RPM, Simulator, _Kinematics, simulate
 
+pytestmark = pytest.mark.usefixtures("kernel")  # each test with numpy and numba kernels
+
 P = Parameters()
 
 

@@ -6,6 +6,8 @@ import pytest
 from crank_sim.parameters import Parameters
 from crank_sim.simulation import CYCLE, RPM, Simulator, _Kinematics
 
+pytestmark = pytest.mark.usefixtures("kernel")  # each test with numpy and numba kernels
+
 P = Parameters()
 
 

@@ -1,0 +1,1 @@
+"""Solver back ends: compiled (numba) kernels of the integrator and the excitation."""

@@ -1,0 +1,162 @@
+"""Compiled inner loops (numba) of the integrator and the excitation, numpy as the reference.
+
+Two kernels, each the same arithmetic as the numpy code it replaces (agreement to
+rounding, ~1e-15 relative; test_kernels checks 1e-12 end to end):
+
+- :func:`modal_step`: the modal recursion of :class:`crank_sim.integrator.BlockIntegrator`
+  in real arithmetic on (re, im) pairs: project each load-grid row onto the modes
+  (``V^-1 B``), the hold's FIR over the grid rows of each step (taps
+  ``g_j(lambda)``), the pole recursion ``z <- exp(lambda h) z + w`` and the output
+  reconstruction ``x = Re(V diag(weight) z)``, one pass over the block.
+- :func:`generalised_loads`: the excitation table lookup (periodic cubic splines of the
+  three unit pressure traces), the slider-crank kinematics, the pin forces and their
+  assembly into the generalised load Q (:meth:`crank_sim.simulation.Simulator.loads`).
+
+The kernel in use is chosen at run time by ``CRANK_SIM_KERNEL=numpy|numba`` (default
+numba). Kernels compile at first use (``cache=True``: later processes load the machine
+code from numba's cache) with a one-line note on stderr; when numba is missing or fails
+to compile, the numpy path runs, after one warning.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import time
+import warnings
+from contextlib import contextmanager
+
+import numpy as np
+
+#: Environment variable selecting the kernels: ``numpy`` or ``numba`` (default).
+KERNEL_ENV = "CRANK_SIM_KERNEL"
+KERNELS = ("numpy", "numba")
+
+_state = {"choice": None, "compiled": None, "warned": False}
+
+
+def requested() -> str:
+    """The kernel asked for: :func:`use` if set, else $CRANK_SIM_KERNEL, else ``numba``."""
+    if _state["choice"] is not None:
+        return _state["choice"]
+    value = os.environ.get(KERNEL_ENV, "numba").strip().lower() or "numba"
+    if value not in KERNELS:
+        _warn_once(f"{KERNEL_ENV}={value!r} is not one of {', '.join(KERNELS)}; using numba")
+        value = "numba"
+    return value
+
+
+def use(name: str | None) -> None:
+    """Select ``numpy`` or ``numba`` for this process (None: back to $CRANK_SIM_KERNEL)."""
+    if name is not None and name not in KERNELS:
+        raise ValueError(f"kernel must be one of {KERNELS}")
+    _state["choice"] = name
+
+
+@contextmanager
+def using(name: str):
+    """Context manager: run the body with kernel ``name``, then restore the previous choice."""
+    previous = _state["choice"]
+    use(name)
+    try:
+        yield
+    finally:
+        _state["choice"] = previous
+
+
+def _warn_once(message: str) -> None:
+    if not _state["warned"]:
+        _state["warned"] = True
+        warnings.warn(f"crank_sim: {message}", RuntimeWarning, stacklevel=3)
+
+
+def compiled():
+    """The compiled kernel module (``_numba_kernels``) when numba is selected and works, else
+    None (numpy path)."""
+    if requested() != "numba":
+        return None
+    mod = _state["compiled"]
+    if mod is None:
+        mod = _state["compiled"] = _compile()
+    return mod or None
+
+
+def active() -> str:
+    """The kernel actually in use: ``numba`` or ``numpy`` (after a fallback)."""
+    return "numba" if compiled() is not None else "numpy"
+
+
+def _compile():
+    """Import and warm up the numba kernels; False (after one warning) if that fails."""
+    try:
+        mod = importlib.import_module("crank_sim.solver._numba_kernels")
+    except Exception as exc:  # ImportError, or numba broken in this environment
+        _warn_once(f"numba kernels unavailable ({type(exc).__name__}: {exc}); "
+                   "using the numpy kernels")
+        return False
+    start = time.perf_counter()
+    try:
+        mod.warm_up()
+    except Exception as exc:  # a typing or LLVM error: the numpy path still works
+        _warn_once(f"numba kernels failed to compile ({type(exc).__name__}: {exc}); "
+                   "using the numpy kernels")
+        return False
+    took = time.perf_counter() - start
+    if took > 0.5:  # compiled now rather than loaded from the cache
+        print(f"crank_sim: compiled the numba kernels in {took:.1f} s (cached for later runs)",
+              file=sys.stderr)
+    return mod
+
+
+def modal_step(integ, loads: np.ndarray, nsteps: int, direct: np.ndarray | None
+               ) -> np.ndarray:
+    """The modal recursion of ``integ`` (a BlockIntegrator) over one block, compiled.
+
+    Args:
+        integ: the integrator (its taps, poles, projections and state ``x``).
+        loads: (load_rows(nsteps), n) load grid, N and N m.
+        nsteps: samples to advance.
+        direct: (nsteps, modes) complex modal increments of the step loads, or None.
+
+    Returns:
+        (nsteps, 2n) states ``(q, q')`` at the samples after the current one.
+    """
+    mod = compiled()
+    k = integ._kernel_arrays()
+    z0 = integ._Vinv @ integ.x
+    if direct is None:
+        dr = di = np.zeros((0, k["nm"]))
+    else:
+        dr, di = np.ascontiguousarray(direct.real), np.ascontiguousarray(direct.imag)
+    out = np.empty((nsteps, 2 * integ.ndof))
+    mod.modal_step(np.ascontiguousarray(loads, dtype=np.float64), integ.substeps, nsteps,
+                   k["pr"], k["pi"], k["gr"], k["gi"], k["polr"], k["poli"],
+                   np.ascontiguousarray(z0.real), np.ascontiguousarray(z0.imag), dr, di,
+                   k["out"], out)
+    return out
+
+
+def generalised_loads(exc, theta: np.ndarray, omega: np.ndarray, omega_dot: np.ndarray,
+                      load: np.ndarray, mr: np.ndarray, idx: tuple[int, ...],
+                      unbalance: float) -> np.ndarray:
+    """Generalised load Q (N, ndof), N and N m, compiled (:meth:`Simulator.loads` in numpy).
+
+    Args:
+        exc: the :class:`crank_sim.excitation.EngineExcitation`.
+        theta, omega, omega_dot, load: (N,) nominal crank angle (rad), speed (rad/s),
+            acceleration (rad/s^2) and load (0..1).
+        mr: (ndof,) ``M r``, the inertia of the nominal rotation.
+        idx: coordinates (u_n1, u_n2, u_t1, u_t2, phi_L).
+        unbalance: net unbalance per crank, kg m.
+    """
+    mod = compiled()
+    arr = exc._kernel_arrays(unbalance)
+    out = np.empty((len(theta), mr.shape[0]))
+    c = np.ascontiguousarray
+    mod.generalised_loads(c(theta, dtype=np.float64), c(omega, dtype=np.float64),
+                          c(omega_dot, dtype=np.float64), c(load, dtype=np.float64),
+                          arr["coef"], arr["inv_h"], arr["offsets"], arr["scale"],
+                          arr["same_pin"], arr["engine"], arr["boost"], arr["fmep"],
+                          c(mr, dtype=np.float64), np.asarray(idx, dtype=np.int64), out)
+    return out
