@@ -380,5 +380,6 @@ def result_blocks(result: Any, block_samples: int = 4096) -> Iterator[ResultBloc
     theta %= CYCLE
     for a in range(0, t.size, block_samples):
         b = min(a + block_samples, t.size)
-        yield ResultBlock(t[a:b], result.q[a:b], result.qd[a:b], result.Q[a:b], result.rpm[a:b],
+        Q = None if result.Q is None else result.Q[a:b]  # None: not stored (no accelerometer)
+        yield ResultBlock(t[a:b], result.q[a:b], result.qd[a:b], Q, result.rpm[a:b],
                           theta[a:b], result.load[a:b])

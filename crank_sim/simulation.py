@@ -493,7 +493,7 @@ class SimulationResult:
     dofs: tuple[str, ...]
     q: np.ndarray
     qd: np.ndarray
-    Q: np.ndarray
+    Q: np.ndarray | None  # None: not stored (simulate(store_Q=False))
     rpm: np.ndarray
     load: np.ndarray
     M: np.ndarray
@@ -511,25 +511,28 @@ class SimulationResult:
         return duration / self.wall_time if self.wall_time > 0 else float("inf")
 
 
-def estimate_batch_memory(params: Parameters, duration: float, output: str = "npz") -> int:
+def estimate_batch_memory(params: Parameters, duration: float, output: str = "npz",
+                          store_Q: bool = True, itemsize: int = 8) -> int:
     """Peak memory (bytes) of :func:`simulate` for ``duration`` s plus writing ``output``.
 
-    The result holds ``t``, ``rpm``, ``load`` and ``q``, ``qd``, ``Q`` (N x ndof) in
-    float64; while the blocks are joined, the blocks and the joined arrays coexist (the
-    measured peak is 2.4-2.5 x the result for 2-4 s runs at 20 kHz).
+    The result is preallocated: ``t``, ``rpm``, ``load``, ``theta`` in float64 and ``q``,
+    ``qd`` (and ``Q`` if ``store_Q``), N x ndof, of ``itemsize`` bytes (4: float32); one
+    block's temporaries and the model and excitation tables add a few MB (measured peak
+    22.2 MB for 4 s at 20 kHz, against 17.9 MB of result).
     Writing adds the CSV table (N x (3 + 2 ndof)) or, for bags, one copy of ``q``.
     ``output``: ``npz``, ``csv``, ``bag`` or ``mcap``.
     """
     ndof = assemble(params).ndof
     n = int(round(duration * params["fs"]))
-    result = 8 * n * (3 + 3 * ndof)
+    result = n * (8 * 4 + itemsize * ndof * (3 if store_Q else 2))
     write = {"csv": 8 * n * (3 + 2 * ndof), "bag": 8 * n * ndof, "mcap": 8 * n * ndof}
-    return 5 * result // 2 + write.get(output, 0) + (20 << 20)  # + model, excitation tables
+    return result + write.get(output, 0) + (8 << 20)  # + block temporaries, tables
 
 
 def simulate(
     params: Parameters, duration: float, *, sweep: tuple[float, float] | None = None,
     block_samples: int = 4096, progress=None, cylinder_scale: tuple[float, float] = (1.0, 1.0),
+    store_Q: bool = True, dtype: type | str = np.float64,
 ) -> SimulationResult:
     """Run faster than real time for ``duration`` s.
 
@@ -537,10 +540,18 @@ def simulate(
     with ``sweep=(rpm0, rpm1)``, a linear speed sweep over the whole duration
     (the ramp rate limit is set to the sweep rate). ``progress(fraction)`` is
     called after each block (default: the enclosing :func:`crank_sim.progress.task`).
+
+    The results are preallocated and filled block by block. ``store_Q=False`` keeps no
+    generalised load (``Q`` is None: (N, ndof) fewer bytes); ``dtype`` (``float64`` or
+    ``float32``) is that of ``q``, ``qd`` and ``Q`` (the integration runs in float64
+    either way; ``t``, ``rpm``, ``load`` and ``theta`` stay float64).
     """
     progress = progress if progress is not None else ambient_progress()
     if not duration > 0:
         raise ValueError("duration must be > 0")
+    dtype = np.dtype(dtype)
+    if dtype not in (np.float64, np.float32):
+        raise ValueError("dtype must be float64 or float32")
     if sweep is not None:
         rate = max(abs(sweep[1] - sweep[0]) / duration, 1e-3)
         params = params.updated({"speed_rpm": sweep[0], "max_speed_rate": rate})
@@ -548,20 +559,27 @@ def simulate(
     if sweep is not None:
         sim.set_commands(speed_rpm=sweep[1])
     total = int(round(duration * params["fs"]))
-    blocks, done = [], 0
+    ndof = sim.model.ndof
+    q, qd = np.empty((total, ndof), dtype), np.empty((total, ndof), dtype)
+    Q = np.empty((total, ndof), dtype) if store_Q else None
+    rpm, load, theta = np.empty(total), np.empty(total), np.empty(total)
+    first, done = sim.index + 1, 0
     start = time.perf_counter()
     while done < total:
         n = min(block_samples, total - done)
-        blocks.append(sim.advance(n))
+        b = sim.advance(n)
+        rows = slice(done, done + n)
+        q[rows], qd[rows], rpm[rows], load[rows], theta[rows] = b.q, b.qd, b.rpm, b.load, b.theta
+        if Q is not None:
+            Q[rows] = b.Q
         done += n
         if progress is not None:
             progress(done / total)
     wall = time.perf_counter() - start
     m = sim.model
-    cat = lambda name: np.concatenate([getattr(b, name) for b in blocks])  # noqa: E731
     # The matrices at the run's speed (the start speed of a sweep): C + Omega G, K - Omega^2 Kc.
     M, C, K = sim.matrices(float(params["speed_rpm"]) * RPM)
     return SimulationResult(
-        t=cat("t"), epoch_ns=0, fs=sim.fs, dofs=m.dofs, q=cat("q"), qd=cat("qd"), Q=cat("Q"),
-        rpm=cat("rpm"), load=cat("load"), M=M, C=C, K=K, wall_time=wall, G=m.G, Kc=m.Kc,
-        theta=cat("theta"), matrices_rpm=float(params["speed_rpm"]))
+        t=sample_times(first, total, sim.fs), epoch_ns=0, fs=sim.fs, dofs=m.dofs, q=q, qd=qd,
+        Q=Q, rpm=rpm, load=load, M=M, C=C, K=K, wall_time=wall, G=m.G, Kc=m.Kc,
+        theta=theta, matrices_rpm=float(params["speed_rpm"]))

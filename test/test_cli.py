@@ -56,7 +56,8 @@ def test_modes_options_change_the_model(capsys):
 def test_simulate_npz_satisfies_the_equation_of_motion(tmp_path):
     out = tmp_path / "run.npz"
     assert main(["simulate", "--duration", "0.04", "--rpm", "2500", "--load", "0.8",
-                 "--fs", "100000", "--out", str(out)]) == 0  # 100 kHz: Simpson at 6.6 kHz
+                 "--fs", "100000", "--fields", "q,qd,Q,rpm,load",
+                 "--out", str(out)]) == 0  # 100 kHz: Simpson at 6.6 kHz
     d = np.load(out)
     n = len(d["t"])
     assert n == 4000 and d["q"].shape == d["qd"].shape == d["Q"].shape == (n, 8)
@@ -167,3 +168,24 @@ def test_simulate_bag_carries_enabled_sensor_streams(tmp_path):
     assert main(["simulate", "--duration", "0.1", "--out", str(plain)]) == 0
     with AnyReader([plain]) as reader:
         assert not any("sensors" in c.topic for c in reader.connections)
+
+
+def test_simulate_fields_and_dtype(tmp_path, capsys):
+    """--fields stores only the chosen per-sample arrays (default q, qd); --dtype float32
+    rounds q, qd, Q once at the end (the integration is float64)."""
+    full, lean, single = (tmp_path / f"{n}.npz" for n in ("full", "lean", "single"))
+    base = ["simulate", "--duration", "0.02", "--rpm", "3000", "--quiet"]
+    assert main(base + ["--fields", "q,qd,Q,rpm,load,theta", "--out", str(full)]) == 0
+    assert main(base + ["--out", str(lean)]) == 0
+    assert main(base + ["--fields", "q,Q", "--dtype", "float32", "--out", str(single)]) == 0
+    with np.load(full) as f, np.load(lean) as g, np.load(single) as h:
+        assert {"q", "qd", "Q", "rpm", "load", "theta", "t", "M"} <= set(f.files)
+        assert {"q", "qd", "t", "M", "K", "dofs"} <= set(g.files)
+        assert not {"Q", "rpm", "load", "theta"} & set(g.files)
+        np.testing.assert_array_equal(g["q"], f["q"])
+        assert h["q"].dtype == h["Q"].dtype == np.float32 and "qd" not in h.files
+        np.testing.assert_array_equal(h["q"], f["q"].astype(np.float32))
+        np.testing.assert_array_equal(h["Q"], f["Q"].astype(np.float32))
+        assert h["t"].dtype == np.float64
+    assert main(base + ["--fields", "q,torque", "--out", str(tmp_path / "x.npz")]) == 2
+    assert "--fields 'q,torque': unknown field 'torque'" in capsys.readouterr().err

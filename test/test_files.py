@@ -20,8 +20,9 @@ NS = streams.DEFAULT_NAMESPACE
 
 
 def _simulate(out: Path) -> None:
-    subprocess.run([sys.executable, "-m", "crank_sim", "simulate", *ARGS, "--out", str(out)],
-                   cwd=ROOT, check=True, capture_output=True)
+    fields = ["--fields", "q,qd,Q,rpm,load"] if out.suffix == ".npz" else []
+    subprocess.run([sys.executable, "-m", "crank_sim", "simulate", *ARGS, *fields, "--out",
+                    str(out)], cwd=ROOT, check=True, capture_output=True)
 
 
 @pytest.fixture(scope="module")

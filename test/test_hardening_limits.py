@@ -56,6 +56,7 @@ def test_memory_estimate_is_close_to_the_real_peak(tmp_path):
 
     p = parameters.Parameters()
     est = estimate_batch_memory(p, 4.0)
+    simulate(p, 0.01)  # load the compiled kernels first: a one-time cost of the process
     tracemalloc.start()
     simulate(p, 4.0)
     peak = tracemalloc.get_traced_memory()[1]

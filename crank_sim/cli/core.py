@@ -88,21 +88,44 @@ def _open_output(path: Path, mode: str):
     return open(path, mode)  # noqa: SIM115 - closed by the caller's with
 
 
-def write_npz(path: Path, result, extra_streams: dict | None = None) -> None:
+#: Per-sample arrays ``--fields`` may select for an npz (``t`` and the matrices always go).
+NPZ_FIELDS = ("q", "qd", "Q", "rpm", "load", "theta")
+#: ``--fields`` default: displacements and velocities (Q, rpm, load, theta when asked).
+DEFAULT_FIELDS = ("q", "qd")
+
+
+def write_npz(path: Path, result, extra_streams: dict | None = None,
+              fields: tuple[str, ...] | None = None) -> None:
     """The run's arrays; each sensor stream as ``<name>`` (rows) and ``<name>_columns``.
 
     ``extra_streams``: relative topic -> (columns, rows), e.g. :func:`sensor_streams`;
     ``sensors/wheel_edges`` is stored as ``wheel_edges`` and ``wheel_edges_columns``.
+    ``fields``: which of :data:`NPZ_FIELDS` to store (None: every one the result holds);
+    ``t``, ``dofs``, the matrices, ``fs`` and ``epoch_ns`` are always stored.
     """
     streams_npz = {}
     for topic, (cols, rows) in (extra_streams or {}).items():
         name = topic.rsplit("/", 1)[-1]
         streams_npz[name], streams_npz[f"{name}_columns"] = rows, np.array(cols)
+    chosen = NPZ_FIELDS if fields is None else fields
+    arrays = {f: getattr(result, f) for f in NPZ_FIELDS if f in chosen
+              and getattr(result, f, None) is not None}
     with _open_output(path, "wb") as fh:
-        np.savez(fh, t=result.t, q=result.q, qd=result.qd, Q=result.Q, rpm=result.rpm,
-                 load=result.load, dofs=np.array(result.dofs), M=result.M, C=result.C,
+        np.savez(fh, t=result.t, **arrays, dofs=np.array(result.dofs), M=result.M, C=result.C,
                  K=result.K, G=result.G, Kc=result.Kc, matrices_rpm=result.matrices_rpm,
                  fs=result.fs, epoch_ns=result.epoch_ns, **streams_npz)
+
+
+def parse_fields(text: str) -> tuple[str, ...]:
+    """``--fields q,qd,Q`` -> ('q', 'qd', 'Q'); CliError naming the allowed names."""
+    from crank_sim.cli import CliError
+
+    names = tuple(dict.fromkeys(x.strip() for x in text.split(",") if x.strip()))
+    bad = [x for x in names if x not in NPZ_FIELDS]
+    if bad or not names:
+        raise CliError(f"--fields '{text}': unknown field '{bad[0] if bad else ''}'; "
+                       f"allowed: comma-separated names from {', '.join(NPZ_FIELDS)}")
+    return names
 
 
 def write_csv(path: Path, result) -> None:
@@ -230,7 +253,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if int(round(args.duration * params["fs"])) < 1:
         raise CliError(f"--duration {args.duration:g}: shorter than one sample "
                        f"(1/fs = {1 / params['fs']:g} s); allowed [{1 / params['fs']:g}, 3600] s")
-    need = estimate_batch_memory(params, args.duration, output=kind)
+    fields = parse_fields(args.fields) if args.fields is not None else DEFAULT_FIELDS
+    if args.fields is not None and kind != "npz":
+        raise CliError(f"--fields applies to .npz output only (--out '{out}')")
+    # Q only when stored or when the accelerometer needs it (M q'' = Q - C q' - K q).
+    store_q = "Q" in fields or bool(params["accelerometer_enabled"])
+    need = estimate_batch_memory(params, args.duration, output=kind, store_Q=store_q,
+                                 itemsize=np.dtype(args.dtype).itemsize)
     limit, how = memory_limit_bytes()
     if need > limit:
         raise CliError(
@@ -241,12 +270,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from crank_sim import progress
 
     with progress.task(f"simulate {args.duration:g} s", total=1.0, unit="run"):
-        result = simulate(params, args.duration, sweep=sweep)
+        result = simulate(params, args.duration, sweep=sweep, store_Q=store_q,
+                          dtype=args.dtype)
     if kind in FILE_KINDS:
         tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp{out.suffix}")
         try:
             if kind == "npz":
-                write_npz(tmp, result, sensor_streams(params, result))
+                write_npz(tmp, result, sensor_streams(params, result), fields)
             elif kind == "csv":
                 write_csv(tmp, result)
             else:
@@ -384,6 +414,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "name without suffix, or ending in '/'); other suffixes are refused")
     p.add_argument("--force", action="store_true",
                    help="overwrite an existing .npz/.csv/.mf4/.tdms (bags are never overwritten)")
+    p.add_argument("--fields", metavar="F,F", default=None,
+                   help="per-sample arrays in an .npz, from " + ",".join(NPZ_FIELDS) +
+                        " (default: q,qd; t, dofs and the matrices are always stored)")
+    p.add_argument("--dtype", choices=("float64", "float32"), default="float64",
+                   help="precision of q, qd, Q in the output (default float64; the "
+                        "integration is float64 either way)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     add_quiet_option(p)
     p.set_defaults(func=cmd_simulate)
