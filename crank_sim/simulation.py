@@ -465,6 +465,13 @@ class Simulator:
         return (loads @ P, None if per_step is None else per_step @ P,
                 tuple((k, t, df @ P) for k, t, df in switches))
 
+    def integrator_states(self, block: Block) -> np.ndarray:
+        """A block's states (N, 2n) in the integrator's coordinates (the complement for
+        'free')."""
+        if self._P is None:
+            return np.hstack([block.q, block.qd])
+        return np.hstack([block.q @ self._P, block.qd @ self._P])
+
     def _finish(self, nsamples: int, kin: _Kinematics, Q: np.ndarray, state, held) -> Block:
         """Keep the tail of this block for the next one and return its samples."""
         s, lb = self.integrator.substeps, self.integrator.lookback
@@ -532,7 +539,7 @@ def estimate_batch_memory(params: Parameters, duration: float, output: str = "np
 def simulate(
     params: Parameters, duration: float, *, sweep: tuple[float, float] | None = None,
     block_samples: int = 4096, progress=None, cylinder_scale: tuple[float, float] = (1.0, 1.0),
-    store_Q: bool = True, dtype: type | str = np.float64,
+    store_Q: bool = True, dtype: type | str = np.float64, workers: int = 1,
 ) -> SimulationResult:
     """Run faster than real time for ``duration`` s.
 
@@ -545,6 +552,9 @@ def simulate(
     generalised load (``Q`` is None: (N, ndof) fewer bytes); ``dtype`` (``float64`` or
     ``float32``) is that of ``q``, ``qd`` and ``Q`` (the integration runs in float64
     either way; ``t``, ``rpm``, ``load`` and ``theta`` stay float64).
+
+    ``workers > 1`` splits a constant-speed run into that many time chunks run in
+    threads (:func:`_chunk_zero_state`); ramps, sweeps and the numpy kernels run serially.
     """
     progress = progress if progress is not None else ambient_progress()
     if not duration > 0:
@@ -565,6 +575,11 @@ def simulate(
     rpm, load, theta = np.empty(total), np.empty(total), np.empty(total)
     first, done = sim.index + 1, 0
     start = time.perf_counter()
+    bounds = _chunk_bounds(sim, total, workers if sweep is None else 1, block_samples)
+    if len(bounds) > 2:
+        out = {"q": q, "qd": qd, "Q": Q, "rpm": rpm, "load": load, "theta": theta}
+        _run_chunks(sim, bounds, block_samples, out, progress)
+        done = total
     while done < total:
         n = min(block_samples, total - done)
         b = sim.advance(n)
@@ -583,3 +598,88 @@ def simulate(
         t=sample_times(first, total, sim.fs), epoch_ns=0, fs=sim.fs, dofs=m.dofs, q=q, qd=qd,
         Q=Q, rpm=rpm, load=load, M=M, C=C, K=K, wall_time=wall, G=m.G, Kc=m.Kc,
         theta=theta, matrices_rpm=float(params["speed_rpm"]))
+
+
+def _chunk_bounds(sim: Simulator, total: int, workers: int, block: int) -> list[int]:
+    """Sample offsets [0, ..., total] of the time chunks; one chunk unless the run is
+    long (>= 4 blocks per chunk), at constant speed and load, with modal numba kernels."""
+    w0 = sim._past.omega[-1]
+    steady = (w0 == sim.speed_command * RPM and sim._past.load[-1] == sim.load_command
+              and sim.integrator._modal and not np.any(sim._past.omega_dot))
+    if workers <= 1 or not steady or kernels.compiled() is None or total < 4 * workers * block:
+        return [0, total]
+    per = -(-total // workers // block) * block  # whole blocks per chunk
+    return sorted({min(c * per, total) for c in range(workers)} | {total})
+
+
+def _run_chunks(sim: Simulator, bounds: list[int], block: int, out: dict, progress) -> None:
+    """Both cores for a constant-speed run: the system is linear with one discretisation.
+
+    Chunk 0 runs from the initial state; chunk c > 0 runs in its own thread from the zero
+    state at its first sample (its kinematics fast-forwarded exactly as the serial run's,
+    so its loads are the serial run's to the bit). Then, in order, each chunk gets the
+    free response ``Phi^(k+1) x_c`` of the state ``x_c`` the previous chunk ends in
+    (:func:`crank_sim.solver.kernels.add_free_response`). This equals the serial run up to
+    rounding (test_kernels: 1e-12). The kernels release the GIL; the per-block numpy glue
+    does not, so two chunks give about 1.3-1.8 x on two free cores.
+    """
+    import copy
+    from concurrent.futures import ThreadPoolExecutor
+
+    sims = [sim]
+    for c in range(1, len(bounds) - 1):
+        twin = copy.deepcopy(sim)
+        _fast_forward(twin, bounds[c], block)
+        twin.integrator.x = np.zeros_like(twin.integrator.x)
+        sims.append(twin)
+    n_int = sim.integrator.ndof
+
+    def run(c: int) -> np.ndarray:
+        """Chunk c's blocks into the results; returns its states (zero-state for c > 0)."""
+        a, b = bounds[c], bounds[c + 1]
+        states = np.empty((b - a, 2 * n_int)) if c else None
+        s, done = sims[c], a
+        while done < b:
+            n = min(block, b - done)
+            blk = s.advance(n)
+            rows = slice(done, done + n)
+            out["rpm"][rows], out["load"][rows], out["theta"][rows] = blk.rpm, blk.load, blk.theta
+            if out["Q"] is not None:
+                out["Q"][rows] = blk.Q
+            if c:
+                states[done - a:done - a + n] = s.integrator_states(blk)
+            else:
+                out["q"][rows], out["qd"][rows] = blk.q, blk.qd
+            done += n
+        return states if c else s.integrator.x.copy()
+
+    with ThreadPoolExecutor(max_workers=len(sims)) as pool:
+        futures = [pool.submit(run, c) for c in range(len(sims))]
+        results = [f.result() for f in futures]
+    x_end = results[0]
+    for c in range(1, len(sims)):
+        states = results[c]
+        kernels.add_free_response(sim.integrator, x_end, states)
+        x_end = states[-1].copy()
+        a, b = bounds[c], bounds[c + 1]
+        q, qd = states[:, :n_int], states[:, n_int:]
+        if sim._P is not None:
+            q, qd = q @ sim._P.T, qd @ sim._P.T
+        out["q"][a:b], out["qd"][a:b] = q, qd
+    if progress is not None:
+        progress(1.0)
+
+
+def _fast_forward(sim: Simulator, nsamples: int, block: int) -> None:
+    """Advance only the kinematics by ``nsamples`` in the blocks the serial run uses
+    (bit for bit the same angles); the state is left as it is."""
+    done = 0
+    while done < nsamples:
+        n = min(block, nsamples - done)
+        integ = sim.integrator
+        s, lb = integ.substeps, integ.lookback
+        future, _ = sim._future(integ.load_rows(n) - lb - 1)
+        kin = _Kinematics.concat(sim._past, future)
+        sim._past = kin.slice(s * n, s * n + lb + 1)
+        sim.index += n
+        done += n

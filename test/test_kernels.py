@@ -106,3 +106,34 @@ def test_missing_numba_falls_back_with_one_warning(monkeypatch):
             assert kernels.active() == "numpy"
             Simulator(P.updated({"fs": FS})).advance(100)
         assert len(rec) == 1
+
+
+@pytest.mark.parametrize("boundary", BOUNDARIES)
+def test_time_chunks_in_parallel_equal_the_serial_run(boundary):
+    """workers=2: chunk 2's zero-state response plus the free response from chunk 1's end
+    state equals the serial run (constant speed: one discretisation)."""
+    from crank_sim.simulation import _chunk_bounds, simulate
+
+    params = P.updated({"boundary": boundary, "fs": FS, "load": 0.7})
+    with kernels.using("numba"):
+        sim = Simulator(params)
+        assert len(_chunk_bounds(sim, 20000, 2, 1024)) == 3  # really split
+        serial = simulate(params, 1.0, block_samples=1024)
+        split = simulate(params, 1.0, block_samples=1024, workers=2)
+    fields = ("q", "qd", "Q")
+    assert_agree({f: getattr(serial, f) for f in fields}, {f: getattr(split, f) for f in fields})
+    for f in ("rpm", "load", "theta", "t"):
+        assert np.array_equal(getattr(serial, f), getattr(split, f)), f
+    # a run's second half is not its first half's shape: the chunks really differ
+    assert not np.allclose(serial.q[:10000], serial.q[10000:])
+
+
+def test_ramps_stay_serial():
+    """A sweep re-discretises per segment: workers is ignored, the run is the serial one."""
+    from crank_sim.simulation import simulate
+
+    params = P.updated({"fs": FS})
+    with kernels.using("numba"):
+        a = simulate(params, 0.5, sweep=(1500.0, 2500.0), block_samples=1024)
+        b = simulate(params, 0.5, sweep=(1500.0, 2500.0), block_samples=1024, workers=2)
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.qd, b.qd)

@@ -271,7 +271,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     with progress.task(f"simulate {args.duration:g} s", total=1.0, unit="run"):
         result = simulate(params, args.duration, sweep=sweep, store_Q=store_q,
-                          dtype=args.dtype)
+                          dtype=args.dtype, workers=args.workers)
     if kind in FILE_KINDS:
         tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp{out.suffix}")
         try:
@@ -420,6 +420,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dtype", choices=("float64", "float32"), default="float64",
                    help="precision of q, qd, Q in the output (default float64; the "
                         "integration is float64 either way)")
+    p.add_argument("--workers", type=int, choices=range(1, 9), default=1, metavar="N",
+                   help="threads for a long constant-speed run (1-8, default 1): time chunks "
+                        "in parallel, joined exactly by the linear free response; ramps "
+                        "and sweeps run serially")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     add_quiet_option(p)
     p.set_defaults(func=cmd_simulate)

@@ -109,13 +109,14 @@ def generalised_loads(theta, omega, omega_dot, load, coef, inv_h, offsets, scale
             k1 = p_int * coef[2, i] + wb * coef[6, i] + p_exh * coef[10, i]
             k0 = p_int * coef[3, i] + wb * coef[7, i] + p_exh * coef[11, i]
             p = ((k3 * u + k2) * u + k1) * u + k0
-            ang = th if same_pin else pin
-            sn, cs = np.sin(ang), np.cos(ang)
-            sb = lam * sn
-            cb = np.sqrt(1.0 - sb * sb)
-            tg = sn + cs * sb / cb
-            rd = cs - sn * sb / cb
-            ddx = cs + lam * (cs * cs - sn * sn + sb * sb * sn * sn) / (cb * cb * cb)
+            if cyl == 0 or not same_pin:  # both pins at theta for the 360 deg twin
+                ang = th if same_pin else pin
+                sn, cs = np.sin(ang), np.cos(ang)
+                sb = lam * sn
+                cb = np.sqrt(1.0 - sb * sb)
+                tg = sn + cs * sb / cb
+                rd = cs - sn * sb / cb
+                ddx = cs + lam * (cs * cs - sn * sn + sb * sb * sn * sn) / (cb * cb * cb)
             acc = big_r * (ddx * (om * om) + tg * omd)
             force = (p - p_cc) * area - m_osc * acc
             tang[cyl] = force * tg
@@ -142,8 +143,38 @@ def warm_up() -> None:
     modal_step(loads, 1, 2, np.zeros((n, nm)), np.zeros((n, nm)), np.zeros((nodes, nm)),
                np.zeros((nodes, nm)), z, z, z, z, np.zeros((0, nm)), np.zeros((0, nm)),
                np.zeros((2 * nm, 2 * n)), out)
+    add_free_response(z, z, z, z, np.zeros((2 * nm, 2 * n)), out, 0.0)
     one = np.ones(2)
     q = np.empty((2, 5))
     generalised_loads(one, one, one, one, np.zeros((12, 4)), f(1.0), np.zeros(2), one, True,
                       np.ones(13), np.array([0.0, 1.0, 2.0, 0.0]), np.zeros(3), np.zeros(5),
                       np.arange(5, dtype=np.int64), q)
+
+
+@njit(**_JIT)
+def add_free_response(polr, poli, z0r, z0i, outm, out, tol):
+    """Add the free response ``x_k = Re(V z_k)``, ``z_k = pole^(k+1) z0``, to ``out`` (N, 2n).
+
+    The same recursion as :func:`modal_step` with no input; stops once every mode is
+    below ``tol`` (then its contribution is below rounding).
+    """
+    nm = polr.shape[0]
+    nx = outm.shape[1]
+    zr = z0r.copy()
+    zi = z0i.copy()
+    for k in range(out.shape[0]):
+        big = 0.0
+        for m in range(nm):
+            a = zr[m]
+            b = zi[m]
+            zr[m] = polr[m] * a - poli[m] * b
+            zi[m] = polr[m] * b + poli[m] * a
+            big = max(big, abs(zr[m]) + abs(zi[m]))
+        if big < tol:
+            return k
+        for m in range(nm):
+            a = zr[m]
+            b = zi[m]
+            for c in range(nx):
+                out[k, c] += a * outm[m, c] + b * outm[nm + m, c]
+    return out.shape[0]

@@ -160,3 +160,24 @@ def generalised_loads(exc, theta: np.ndarray, omega: np.ndarray, omega_dot: np.n
                           arr["same_pin"], arr["engine"], arr["boost"], arr["fmep"],
                           c(mr, dtype=np.float64), np.asarray(idx, dtype=np.int64), out)
     return out
+
+
+def add_free_response(integ, x0: np.ndarray, out: np.ndarray) -> None:
+    """Add the free response from state ``x0`` (2n,) at the sample before ``out``'s rows.
+
+    ``out`` (N, 2n) in the integrator's coordinates: ``x_k = Phi^(k+1) x0`` by the modal
+    recursion (numba), or ``Re(V diag(pole^(k+1)) V^-1 x0)`` by powers (numpy).
+    """
+    k = integ._kernel_arrays()
+    z0 = integ._Vinv @ x0
+    tol = 1e-18 * max(float(np.abs(z0).max()), 1e-300)
+    mod = compiled()
+    if mod is not None:
+        mod.add_free_response(k["polr"], k["poli"], np.ascontiguousarray(z0.real),
+                              np.ascontiguousarray(z0.imag), k["out"], out, tol)
+        return
+    pole = integ._pole
+    for a in range(0, out.shape[0], 4096):
+        b = min(a + 4096, out.shape[0])
+        z = pole ** np.arange(a + 1, b + 1)[:, None] * z0
+        out[a:b] += np.hstack([z.real, z.imag]) @ k["out"]
