@@ -155,22 +155,27 @@ def warm_up() -> None:
 def add_free_response(polr, poli, z0r, z0i, outm, out, tol):
     """Add the free response ``x_k = Re(V z_k)``, ``z_k = pole^(k+1) z0``, to ``out`` (N, 2n).
 
-    The same recursion as :func:`modal_step` with no input; stops once every mode is
-    below ``tol`` (then its contribution is below rounding).
+    The same recursion as :func:`modal_step` with no input. A mode below ``tol`` is set
+    to zero (its contribution is below rounding, and it never reaches the slow subnormal
+    range); the loop stops once every mode is zero.
     """
     nm = polr.shape[0]
     nx = outm.shape[1]
     zr = z0r.copy()
     zi = z0i.copy()
     for k in range(out.shape[0]):
-        big = 0.0
+        alive = 0
         for m in range(nm):
             a = zr[m]
             b = zi[m]
             zr[m] = polr[m] * a - poli[m] * b
             zi[m] = polr[m] * b + poli[m] * a
-            big = max(big, abs(zr[m]) + abs(zi[m]))
-        if big < tol:
+            if abs(zr[m]) + abs(zi[m]) < tol:
+                zr[m] = 0.0
+                zi[m] = 0.0
+            else:
+                alive += 1
+        if alive == 0:
             return k
         for m in range(nm):
             a = zr[m]
