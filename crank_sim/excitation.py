@@ -17,8 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.integrate import cumulative_trapezoid
-from scipy.interpolate import CubicSpline
 
 from crank_sim.parameters import ParameterError, Parameters
 
@@ -36,6 +34,30 @@ class PinForces:
     tangential: np.ndarray  #: N, along +tangential (direction of rotation)
     radial: np.ndarray  #: N, outward radial (piston gas + inertia; no m_w R Omega^2)
     gas_pressure: np.ndarray  #: Pa, absolute cylinder pressure
+
+
+def _cumulative_trapezoid(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """int_x0^x y dx by the trapezoid rule, from 0 (scipy's cumulative_trapezoid with
+    initial=0, the same arithmetic; written here: importing scipy.integrate costs ~0.3 s)."""
+    return np.concatenate(([0.0], np.cumsum(np.diff(x) * (y[1:] + y[:-1]) / 2.0)))
+
+
+def _periodic_spline(y: np.ndarray, h: float) -> np.ndarray:
+    """Periodic (C2) cubic spline through ``y`` (n, k) on a uniform grid of step ``h``.
+
+    Coefficients (4, n, k) of powers (x - x_i)^3..^0 on each interval, the layout of
+    ``scipy.interpolate.CubicSpline(..., bc_type="periodic").c`` (test_excitation checks
+    1e-12 agreement). The second derivatives solve the circulant system
+    ``m[i-1] + 4 m[i] + m[i+1] = 6 (y[i+1] - 2 y[i] + y[i-1]) / h^2``, by FFT (written
+    here: importing scipy.interpolate costs ~0.6 s per process).
+    """
+    n = y.shape[0]
+    rhs = 6.0 * (np.roll(y, -1, 0) - 2.0 * y + np.roll(y, 1, 0)) / (h * h)
+    kernel = np.zeros(n)
+    kernel[[0, 1, -1]] = 4.0, 1.0, 1.0
+    m = np.fft.irfft(np.fft.rfft(rhs, axis=0) / np.fft.rfft(kernel)[:, None], n, axis=0)
+    m1, y1 = np.roll(m, -1, 0), np.roll(y, -1, 0)
+    return np.stack([(m1 - m) / (6.0 * h), 0.5 * m, (y1 - y) / h - h * (2.0 * m + m1) / 6.0, y])
 
 
 def smoothstep(x: ArrayLike) -> np.ndarray:
@@ -129,7 +151,7 @@ class EngineExcitation:
         u = ((self.v_c + self.v_swept) / vol) ** self.n
         t = np.clip((psi - th0) / dth, 0.0, None)
         dxb = a * (m + 1.0) / dth * t**m * np.exp(-a * t ** (m + 1.0))
-        h = (self.n - 1.0) * cumulative_trapezoid(vol ** (self.n - 1.0) * dxb, psi, initial=0.0)
+        h = (self.n - 1.0) * _cumulative_trapezoid(vol ** (self.n - 1.0) * dxb, psi)
         h /= vol**self.n
         ivc = -np.pi - np.radians(0.5 * IVC_BLEND_DEG)
         w_c = smoothstep((psi - ivc) / np.radians(IVC_BLEND_DEG))
@@ -144,8 +166,7 @@ class EngineExcitation:
         self._inv_h = n / FOUR_PI
         psi = np.radians(-270.0) + FOUR_PI / (n * _SUB) * np.arange(n * _SUB)
         abc = np.roll(self._unit_traces(psi)[::_SUB], -(3 * n) // 8, axis=0)  # from phi = 0
-        phi = np.arange(n + 1) * (FOUR_PI / n)
-        c = CubicSpline(phi, np.vstack([abc, abc[:1]]), bc_type="periodic").c  # (4, n, 3)
+        c = _periodic_spline(abc, FOUR_PI / n)  # (4, n, 3), as CubicSpline(periodic).c
         c = c * (FOUR_PI / n) ** np.arange(3, -1, -1)[:, None, None]  # local u in [0, 1)
         self._coef = np.ascontiguousarray(c.transpose(2, 0, 1).reshape(12, n))  # (12, n)
 

@@ -25,7 +25,7 @@ import functools
 import math
 
 import numpy as np
-from scipy import linalg, signal
+from scipy import linalg
 
 from crank_sim.solver import kernels
 
@@ -315,6 +315,8 @@ class BlockIntegrator:
         if fast.any():
             z[:, fast] = powers[:-1] * np.cumsum(w[:, fast] * inverse, axis=0) + (
                 powers[1:] * z0[fast])
+        if not fast.all():
+            from scipy import signal  # only here: its import costs 0.3-0.9 s per process
         for i in np.flatnonzero(~fast):
             z[:, i], _ = signal.lfilter([1.0], [1.0, -self._pole[i]], w[:, i],
                                         zi=[self._pole[i] * z0[i]])

@@ -57,7 +57,6 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
-from scipy import signal
 
 from crank_sim.parameters import Parameters
 from crank_sim.streams import (  # noqa: F401 - re-exported for the sensor API
@@ -314,9 +313,13 @@ class Accelerometer:
         acc = self.acceleration(block)
         fs = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else None
         if self._sos is None and fs is not None and self.rate < 0.999 * fs:
+            from scipy import signal  # here: the import costs 0.3-0.9 s per process
+
             self._sos = signal.butter(4, 0.4 * self.rate, fs=fs, output="sos")
             self._zi = signal.sosfilt_zi(self._sos) * acc[0]
         if self._sos is not None:
+            from scipy import signal
+
             acc, self._zi = signal.sosfilt(self._sos, acc, zi=self._zi)
         if self._prev is not None:
             ts = np.concatenate(([self._prev[0]], t))

@@ -243,3 +243,25 @@ def test_wiebe_burned_fraction(ex):
     assert ex.burned_fraction(th0 - 0.01) == 0.0
     xb = ex.burned_fraction(np.linspace(th0, th0 + 2 * dth, 500))
     assert np.all(np.diff(xb) >= 0) and xb[-1] > 0.9999
+
+
+def test_pressure_table_is_scipys_periodic_cubic_spline():
+    """The hand-written periodic spline (FFT solve) equals scipy's CubicSpline(periodic)
+    on the unit traces: each term c_p (x - x_i)^(3-p) over an interval agrees to 1e-12 of
+    the trace's peak (so does the spline's value)."""
+    from scipy.interpolate import CubicSpline
+
+    from crank_sim import excitation as ex
+
+    exc = EngineExcitation(P)
+    n = ex.N_NODES
+    psi = np.radians(-270.0) + ex.FOUR_PI / (n * ex._SUB) * np.arange(n * ex._SUB)
+    abc = np.roll(exc._unit_traces(psi)[::ex._SUB], -(3 * n) // 8, axis=0)
+    phi = np.arange(n + 1) * (ex.FOUR_PI / n)
+    ref = CubicSpline(phi, np.vstack([abc, abc[:1]]), bc_type="periodic").c
+    got = ex._periodic_spline(abc, ex.FOUR_PI / n)
+    h = ex.FOUR_PI / n
+    scale = np.abs(abc).max(axis=0)
+    for p in range(4):
+        err = np.abs(got[p] - ref[p]).max(axis=0) * h ** (3 - p)
+        assert np.all(err <= 1e-12 * scale), (p, err / scale)

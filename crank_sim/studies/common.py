@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import signal
 
 #: Derived torsional channel: shaft twist between the stations, rad.
 TWIST = "twist"
@@ -111,6 +110,8 @@ def amplitude_spectrum(
 
     A sine of amplitude A reads A at its bin (within the Hann scalloping); units of x.
     """
+    from scipy import signal  # here: every CLI start imports this module (DEFAULT_DPI)
+
     nperseg = min(nperseg, len(x))
     f, p = signal.welch(x, fs, window="hann", nperseg=nperseg, scaling="spectrum",
                         detrend="constant")
@@ -130,6 +131,8 @@ def resonance_peaks(
     f: np.ndarray, a: np.ndarray, lo: float, hi: float
 ) -> list[tuple[float, float]]:
     """Local maxima (frequency, amplitude) of ``a`` strictly inside [lo, hi], largest first."""
+    from scipy import signal
+
     idx, _ = signal.find_peaks(a)
     idx = idx[(f[idx] >= lo) & (f[idx] <= hi)]
     return sorted(((float(f[i]), float(a[i])) for i in idx), key=lambda p: -p[1])
@@ -137,6 +140,8 @@ def resonance_peaks(
 
 def local_minima(f: np.ndarray, a: np.ndarray, lo: float, hi: float) -> list[float]:
     """Frequencies of the local minima of ``a`` inside [lo, hi] (anti-resonances)."""
+    from scipy import signal
+
     idx, _ = signal.find_peaks(-a)
     return [float(f[i]) for i in idx if lo <= f[i] <= hi]
 
