@@ -271,7 +271,8 @@ class BlockIntegrator:
         if cached is None:
             c = np.ascontiguousarray
             cached = self._kernel_cache = {
-                "nm": self._pole.size, "pr": c(self._vinv_b.real.T), "pi": c(self._vinv_b.imag.T),
+                "nm": self._pole.size,
+                "pp": c(np.hstack([self._vinv_b.real.T, self._vinv_b.imag.T])),
                 "gr": c(self._fir.real), "gi": c(self._fir.imag), "polr": c(self._pole.real),
                 "poli": c(self._pole.imag), "out": c(self._out)}
         return cached

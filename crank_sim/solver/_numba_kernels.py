@@ -12,59 +12,43 @@ _JIT = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
 
 
 @njit(**_JIT)
-def modal_step(loads, s, nsteps, prt, pit, gr, gi, polr, poli, z0r, z0i, dr, di, outm, out):
+def modal_step(loads, s, nsteps, pp, gr, gi, polr, poli, z0r, z0i, dr, di, outm, out):
     """Modal block recursion, in place into ``out`` (nsteps, 2n).
 
-    loads (rows, n): load grid; s: grid points per sample; prt, pit (n, nm): real and
-    imaginary parts of (V^-1 B)^T; gr, gi (nodes, nm): hold taps; polr, poli (nm,):
-    poles exp(lambda h); z0r, z0i (nm,): modal state before the block; dr, di (nsteps
-    or 0, nm): modal step-load increments; outm (2 nm, 2n): Re/Im -> state.
+    loads (rows, n): load grid; s: grid points per sample; pp (n, 2 nm): real and
+    imaginary parts of (V^-1 B)^T side by side; gr, gi (nodes, nm): hold taps; polr, poli
+    (nm,): poles exp(lambda h); z0r, z0i (nm,): modal state before the block; dr, di
+    (nsteps or 0, nm): modal step-load increments; outm (2 nm, 2n): Re/Im -> state.
+    The projection and the output are two matrix products (BLAS), the hold's FIR and the
+    pole recursion one loop over the steps.
     """
-    rows, n = loads.shape
-    nm = prt.shape[1]
+    nm = polr.shape[0]
     nodes = gr.shape[0]
-    nx = outm.shape[1]
-    ur = np.zeros((rows, nm))
-    ui = np.zeros((rows, nm))
-    for r in range(rows):
-        for i in range(n):
-            v = loads[r, i]
-            for m in range(nm):
-                ur[r, m] += prt[i, m] * v
-                ui[r, m] += pit[i, m] * v
+    u = np.dot(loads, pp)  # (rows, 2 nm): modal load of every grid row, Re | Im
+    z = np.empty((nsteps, 2 * nm))
     zr = z0r.copy()
     zi = z0i.copy()
-    wr = np.empty(nm)
-    wi = np.empty(nm)
     has_direct = dr.shape[0] > 0
     for k in range(nsteps):
         base = k * s
-        if has_direct:
-            for m in range(nm):
-                wr[m] = dr[k, m]
-                wi[m] = di[k, m]
-        else:
-            wr[:] = 0.0
-            wi[:] = 0.0
-        for j in range(nodes):
-            row = base + j
-            for m in range(nm):
-                a = ur[row, m]
-                b = ui[row, m]
-                wr[m] += gr[j, m] * a - gi[j, m] * b
-                wi[m] += gr[j, m] * b + gi[j, m] * a
         for m in range(nm):
+            wr = 0.0
+            wi = 0.0
+            if has_direct:
+                wr = dr[k, m]
+                wi = di[k, m]
+            for j in range(nodes):
+                a = u[base + j, m]
+                b = u[base + j, nm + m]
+                wr += gr[j, m] * a - gi[j, m] * b
+                wi += gr[j, m] * b + gi[j, m] * a
             a = zr[m]
             b = zi[m]
-            zr[m] = polr[m] * a - poli[m] * b + wr[m]
-            zi[m] = polr[m] * b + poli[m] * a + wi[m]
-        for c in range(nx):
-            out[k, c] = 0.0
-        for m in range(nm):
-            a = zr[m]
-            b = zi[m]
-            for c in range(nx):
-                out[k, c] += a * outm[m, c] + b * outm[nm + m, c]
+            zr[m] = polr[m] * a - poli[m] * b + wr
+            zi[m] = polr[m] * b + poli[m] * a + wi
+            z[k, m] = zr[m]
+            z[k, nm + m] = zi[m]
+    out[:, :] = np.dot(z, outm)
 
 
 @njit(**_JIT)
@@ -140,7 +124,7 @@ def warm_up() -> None:
     loads = np.zeros((4, n))
     out = np.empty((2, 2 * n))
     z = np.zeros(nm)
-    modal_step(loads, 1, 2, np.zeros((n, nm)), np.zeros((n, nm)), np.zeros((nodes, nm)),
+    modal_step(loads, 1, 2, np.zeros((n, 2 * nm)), np.zeros((nodes, nm)),
                np.zeros((nodes, nm)), z, z, z, z, np.zeros((0, nm)), np.zeros((0, nm)),
                np.zeros((2 * nm, 2 * n)), out)
     add_free_response(z, z, z, z, np.zeros((2 * nm, 2 * n)), out, 0.0)

@@ -131,7 +131,7 @@ def modal_step(integ, loads: np.ndarray, nsteps: int, direct: np.ndarray | None
         dr, di = np.ascontiguousarray(direct.real), np.ascontiguousarray(direct.imag)
     out = np.empty((nsteps, 2 * integ.ndof))
     mod.modal_step(np.ascontiguousarray(loads, dtype=np.float64), integ.substeps, nsteps,
-                   k["pr"], k["pi"], k["gr"], k["gi"], k["polr"], k["poli"],
+                   k["pp"], k["gr"], k["gi"], k["polr"], k["poli"],
                    np.ascontiguousarray(z0.real), np.ascontiguousarray(z0.imag), dr, di,
                    k["out"], out)
     return out
