@@ -46,6 +46,11 @@
        (pip install asammdf==8.1.2 npTDMS==1.13.0, pinned in requirements.txt and
        requirements-jazzy.txt; 8.1.2 is the newest asammdf that accepts numpy 1.26). -->
 
+  <!-- Compiled kernels (crank_sim/solver/, optional: without it the numpy kernels run):
+       rosdistro's python3-numba resolves on Ubuntu only for bionic and focal, not noble
+       (Jazzy), so it is not declared here; pip install numba==0.68.1 (pinned in both
+       locks; it accepts numpy 1.26.4 and 2.x). -->
+
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -70,7 +70,8 @@ IMPORT_KEYS = {
 }
 #: Imports rosdistro has no key for (rosdep/python.yaml @ 8468e88): not declared in
 #: package.xml (an unknown key stops ``rosdep install``), pip-installed from both locks.
-PIP_ONLY_IMPORTS = {"asammdf": "asammdf", "nptdms": "npTDMS"}
+#: numba: python3-numba resolves on Ubuntu for bionic and focal only, not noble (Jazzy).
+PIP_ONLY_IMPORTS = {"asammdf": "asammdf", "nptdms": "npTDMS", "numba": "numba"}
 ROS_IMPORTS = {"rclpy", "std_msgs", "diagnostic_msgs", "sensor_msgs", "rosgraph_msgs",
                "builtin_interfaces", "rcl_interfaces", "ament_index_python", "launch",
                "launch_ros"}
