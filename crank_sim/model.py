@@ -200,15 +200,27 @@ def speed_matrices(dofs: tuple[str, ...], m_w: float, r: float, coupling: bool,
     return G, Kc
 
 
+#: The parameters behind each coordinate's inertia (named when M is not definite).
+INERTIA_KEYS = {"u_n1": ("m_w",), "u_n2": ("m_w",), "u_t1": ("m_w",), "u_t2": ("m_w",),
+                "phi_L": ("I_kL", "m_w", "R"), "phi_P": ("I_kP",), "phi_TVD": ("I_TVD",),
+                "phi_TVD2": ("I_TVD2",), DYNO_DOF: ("I_dyno",)}
+
+
 def check_mass_matrix(M: np.ndarray, dofs: tuple[str, ...]) -> None:
-    """Raise ParameterError if M is not positive definite (e.g. a negative inertia)."""
+    """Raise ParameterError naming the keys if M is not positive definite.
+
+    E.g. a negative inertia that bypassed the parameter table: the message names the
+    parameters behind the coordinates with a non-positive diagonal entry (or, when every
+    diagonal is positive, those of the ``m_w R`` coupling block), never a LinAlgError.
+    """
     try:
         np.linalg.cholesky(M)
     except np.linalg.LinAlgError:
-        bad = [d for d, v in zip(dofs, np.diag(M), strict=True) if not v > 0.0]
+        bad = [d for d, v in zip(dofs, np.diag(M), strict=True) if not v > 0.0] or ["phi_L"]
+        keys = dict.fromkeys(k for d in bad for k in INERTIA_KEYS.get(d, (d,)))
         raise ParameterError(
-            "mass matrix M is not positive definite; check the inertias and masses "
-            f"({', '.join(bad) or 'm_w, R, I_kL: m_w R^2 coupling too large'})") from None
+            f"mass matrix M is not positive definite (coordinates {', '.join(bad)}); check "
+            f"{', '.join(keys)}: every mass and inertia must be > 0") from None
 
 
 def assemble(
@@ -253,6 +265,7 @@ def assemble(
     t = _shaft_transform()
     K[:6, :6] = t.T @ k_s @ t
 
+    check_mass_matrix(M[:6, :6], dofs[:6])  # before the damping's eigen-solve needs it
     C = np.zeros((n, n))
     if p["damping_model"] == "modal":
         C[:6, :6] = modal_damping_matrix(M[:6, :6], K[:6, :6], p["zeta_s"])

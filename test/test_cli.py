@@ -54,33 +54,45 @@ def test_modes_options_change_the_model(capsys):
 
 
 def test_simulate_npz_satisfies_the_equation_of_motion(tmp_path):
+    """The saved run against an independently computed load (test/refs.py: pin forces from
+    the cylinder pressure, slider-crank kinematics by differences, the documented mapping),
+    under a misfire and with unequal couplings; then M q'' + C q' + K q = Q in integral form
+    with the npz's own matrices (at the run's speed)."""
+    from refs import generalised_load
+
+    from crank_sim.excitation import EngineExcitation
+
     out = tmp_path / "run.npz"
-    assert main(["simulate", "--duration", "0.04", "--rpm", "2500", "--load", "0.8",
-                 "--fs", "100000", "--fields", "q,qd,Q,rpm,load",
-                 "--out", str(out)]) == 0  # 100 kHz: Simpson at 6.6 kHz
+    sets = {"misfire_cylinder": 2, "misfire_severity": 0.6, "k_t1th": 4.0e6, "k_t2th": -1.5e6}
+    rpm, load, fs = 2500.0, 0.8, 100000.0
+    args = ["simulate", "--duration", "0.05", "--rpm", str(rpm), "--load", str(load),
+            "--fs", str(fs), "--fields", "q,qd,Q,rpm,load", "--out", str(out)]
+    for k, v in sets.items():
+        args += ["--set", f"{k}={v}"]
+    assert main(args) == 0
     d = np.load(out)
+    dofs = tuple(str(x) for x in d["dofs"])
     n = len(d["t"])
-    assert n == 4000 and d["q"].shape == d["qd"].shape == d["Q"].shape == (n, 8)
-    assert list(d["dofs"])[-2:] == ["phi_TVD", "phi_D"]
-    np.testing.assert_allclose(np.diff(d["t"]), 1 / 100000, rtol=1e-9)
-    # C and K are the matrices at the run's speed: C = C0 + Omega G, K = K0 - Omega^2 Kc
-    omega = 2500 * np.pi / 30
-    assert np.abs(d["G"]).max() > 0 and np.allclose(d["G"], -d["G"].T)
-    np.testing.assert_allclose(d["C"] - omega * d["G"], (d["C"] - omega * d["G"]).T,
-                               atol=1e-9 * np.abs(d["C"]).max())
-    # M q'' + C q' + K q = Q in integral form over two steps (Simpson):
-    # M (qd[k+2] - qd[k]) = int (Q - C qd - K q) dt, with the stored Q.
-    dt = d["t"][1] - d["t"][0]
-    f = d["Q"] - d["qd"] @ d["C"].T - d["q"] @ d["K"].T
-    rhs = dt / 3 * (f[:-2] + 4 * f[1:-1] + f[2:])
-    lhs = (d["qd"][2:] - d["qd"][:-2]) @ d["M"].T
-    err = np.abs(lhs - rhs).max(axis=0) / np.abs(rhs).max(axis=0)
-    assert err.max() < 1e-2  # Simpson's error at the 6.6 kHz bending mode
-    # and a wrong Q (e.g. without the centrifugal term) would not satisfy it
-    bad = f - d["Q"] + d["Q"] * 0.9
-    rhs_bad = dt / 3 * (bad[:-2] + 4 * bad[1:-1] + bad[2:])
-    assert (np.abs(lhs - rhs_bad).max(axis=0) / np.abs(rhs_bad).max(axis=0)).max() > 1e-2
-    assert np.all(d["rpm"] == 2500.0) and np.all(d["load"] == 0.8)
+    assert n == 5000 and d["q"].shape == d["qd"].shape == d["Q"].shape == (n, len(dofs))
+    np.testing.assert_allclose(np.diff(d["t"]), 1 / fs, rtol=1e-9)
+    assert np.all(d["rpm"] == rpm) and np.all(d["load"] == load)
+    p = build_parameters(None, {**sets, "fs": fs})
+    w = rpm * np.pi / 30.0
+    theta = (w * d["t"]) % (4 * np.pi)  # nominal angle 0 at sample 0 (batch runs)
+    exc = EngineExcitation(p, (1.0, 1.0 - sets["misfire_severity"]))
+    want = generalised_load(p.values, dofs, lambda c, a: exc.pressure(a, load, c, rpm), theta, w)
+    peak = np.abs(want).max(axis=0)
+    err = np.abs(d["Q"] - want).max(axis=0)
+    assert np.all(err <= 1e-6 * np.maximum(peak, 1.0)), dict(zip(dofs, err))
+    # M (qd[k+4] - qd[k]) = int (Q - C qd - K q) dt over four steps (Boole's rule; its
+    # error at 100 kHz for the 3 kHz bending modes: 7e-6 of the terms)
+    dt = 1.0 / fs
+    f = want - d["qd"] @ d["C"].T - d["q"] @ d["K"].T
+    rhs = 2 * dt / 45 * (7 * f[:-4] + 32 * f[1:-3] + 12 * f[2:-2] + 32 * f[3:-1] + 7 * f[4:])
+    lhs = (d["qd"][4:] - d["qd"][:-4]) @ d["M"].T
+    scale = np.abs(lhs).max(axis=0)
+    res = np.abs(lhs - rhs).max(axis=0) / scale
+    assert res.max() < 1e-4, dict(zip(dofs, res))
 
 
 def test_simulate_csv_and_sweep_and_json(tmp_path, capsys):

@@ -56,8 +56,35 @@ def test_model_faults_fold_into_values_once():
     assert apply_model_faults(q) is q  # idempotent: the fault keys are reset
     assert active_faults(p) == {"damper_aging": 0.5, "crank_stiffness_loss": 0.36}
     assert active_faults(healthy(p)) == {}
-    # assemble applies the faults: same matrices as assembling the folded values
-    assert np.allclose(assemble(p).K, assemble(q).K)
+
+
+
+@pytest.mark.parametrize("faults", [
+    {"damper_aging": 0.5, "crank_stiffness_loss": 0.36},
+    {"ring_detached": True, "detached_friction": 0.07},
+    {"damper_aging": 1.0, "ring_detached": True, "crank_stiffness_loss": 0.9},
+], ids=["aged-cracked", "detached", "all"])
+def test_assemble_applies_the_documented_fault_laws(faults):
+    """assemble(faulty) against matrices built by hand from the healthy values with the
+    fault laws of faults.py's documentation applied here, on every ring and both cranks."""
+    from refs import ASYMMETRIC, hand_matrices
+
+    p = Parameters().updated({**ASYMMETRIC, **faults})
+    v = dict(p.values)
+    a, x = faults.get("damper_aging", 0.0), faults.get("crank_stiffness_loss", 0.0)
+    for k_key, c_key in (("k_TVD", "c_TVD"), ("k_TVD2", "c_TVD2")):
+        v[k_key] *= 1.0 + 0.6 * a
+        v[c_key] *= 1.0 - 0.5 * a
+        if faults.get("ring_detached"):
+            v[k_key] *= 1e-3
+            v[c_key] = v["detached_friction"]
+    v["k_thth"] *= 1.0 - x
+    v["k_t1th"] *= np.sqrt(1.0 - x)
+    v["k_t2th"] *= np.sqrt(1.0 - x)
+    model = assemble(p)
+    M, C, K = hand_matrices(v, model.dofs)
+    for got, want in ((model.M, M), (model.C, C), (model.K, K)):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
 
 
 def test_aged_rubber_shifts_the_damper_mode_up():

@@ -70,14 +70,6 @@ def test_block_splitting_does_not_change_the_result():
     np.testing.assert_allclose(np.vstack(parts), q1, rtol=1e-10, atol=1e-12 * np.abs(q1).max())
 
 
-def test_free_free_direct_path_matches_modal_path_on_same_matrices():
-    m = assemble(P)
-    modal = BlockIntegrator(m.M, m.C, m.K, 20000.0)
-    direct = BlockIntegrator(m.M, m.C, m.K, 20000.0)
-    direct._modal = False
-    loads = np.random.default_rng(2).normal(size=(modal.load_rows(500), m.ndof))
-    np.testing.assert_allclose(modal.step(loads)[0], direct.step(loads)[0], rtol=1e-9,
-                               atol=1e-13)
 
 
 @pytest.mark.parametrize("rpm, load, damper, terms", [
@@ -106,15 +98,6 @@ def test_engine_run_matches_dop853_on_the_continuous_forcing(rpm, load, damper, 
     _rel_rms(q, sol.y[:m.ndof].T, m.dofs, 1e-6)
 
 
-def test_zero_order_hold_would_fail_the_same_comparison():
-    """The comparison can fail: a ZOH-like first-order hold is orders of magnitude worse."""
-    p = P.updated({"speed_rpm": 3000.0, "load": 1.0})
-    exact, crude = Simulator(p), Simulator(p, hold=(1, 1))
-    qa = np.vstack([exact.advance(200).q for _ in range(10)])
-    qb = np.vstack([crude.advance(200).q for _ in range(10)])
-    i = exact.model.index("phi_P")
-    rel = np.sqrt(np.mean((qa[:, i] - qb[:, i]) ** 2)) / qa[:, i].std()
-    assert rel > 1e-5
 
 
 def test_without_coupling_transverse_response_ignores_the_damper():
@@ -166,3 +149,80 @@ def test_speed_ramp_matches_dop853_including_the_ramp_ends(rate, duration, terms
     s2 = solve_ivp(rhs, (t_end, t[-1]), s1.y[:, -1], **opts)
     ref = np.array([(s1.sol(x) if x <= t_end else s2.sol(x))[:sim.model.ndof] for x in t])
     _rel_rms(q, ref, sim.model.dofs, limit)
+
+
+def _smooth_forcing(ndof: int, seed: int):
+    """Q(t) (N,) -> (N, ndof): a mean torque plus sines at 170-2300 Hz on every coordinate."""
+    rng = np.random.default_rng(seed)
+    amp = rng.normal(size=(3, ndof)) * 50.0
+    mean = rng.normal(size=ndof) * 20.0
+    freqs = np.array([170.0, 910.0, 2300.0]) * 2 * np.pi
+    phase = rng.uniform(0, 2 * np.pi, size=(3, 1))
+
+    def q_of_t(t):
+        t = np.atleast_1d(t)
+        return mean + np.sin(np.outer(t, freqs) + phase.T) @ amp
+
+    return q_of_t
+
+
+def _run_on_grid(integ: BlockIntegrator, q_of_t, nsteps: int) -> np.ndarray:
+    """Integrate nsteps samples from t = 0 with the load sampled on the integrator's grid."""
+    s, lb = integ.substeps, integ.lookback
+    rows = integ.load_rows(nsteps)
+    tg = (np.arange(rows) - lb) / (s * integ.fs)
+    return integ.step(q_of_t(tg))[0]
+
+
+def _dop853(m_, c_, k_, q_of_t, t, x0) -> np.ndarray:
+    n = m_.shape[0]
+    minv = np.linalg.inv(m_)
+    a = np.block([[np.zeros((n, n)), np.eye(n)], [-minv @ k_, -minv @ c_]])
+
+    def rhs(tt, x):
+        return a @ x + np.concatenate([np.zeros(n), minv @ q_of_t(tt)[0]])
+
+    sol = solve_ivp(rhs, (0.0, t[-1]), x0, method="DOP853", rtol=1e-12, atol=1e-16, t_eval=t)
+    return sol.y[:n].T
+
+
+def test_free_free_model_direct_and_modal_paths_match_dop853():
+    """A real free-free model (the rigid rotation makes A defective): the direct recursion
+    (the fallback for defective systems) and the modal path each follow DOP853, on the full
+    model and on the rigid-free complement the Simulator integrates."""
+    m = assemble(P.updated({"boundary": "free", "damper": "rubber"}))
+    assert np.abs(m.K @ m.rigid).max() < 1e-9 * np.abs(m.K).max()  # really free-free
+    fs, n = 20000.0, 400
+    t = np.concatenate([[0.0], np.arange(1, n + 1) / fs])
+    q_of_t = _smooth_forcing(m.ndof, 3)
+    P_ = m.rigid_projector()
+    cases = {"full": (m.M, m.C, m.K, q_of_t),
+             "complement": (*(P_.T @ x @ P_ for x in (m.M, m.C, m.K)),
+                            lambda tt: q_of_t(tt) @ P_)}
+    for name, (mm, cc, kk, force) in cases.items():
+        ref = _dop853(mm, cc, kk, force, t, np.zeros(2 * mm.shape[0]))[1:]
+        for modal in (True, False):
+            integ = BlockIntegrator(mm, cc, kk, fs)
+            integ._modal = integ._modal and modal  # False: the direct recursion
+            q = _run_on_grid(integ, force, n)
+            err = (np.abs(q - ref).max(axis=0) / np.abs(ref).max(axis=0)).max()
+            assert err < 1e-6, (name, modal, err)
+
+
+def test_lower_order_holds_fail_the_dop853_comparison():
+    """The comparison can fail: against the same DOP853 reference the default hold meets
+    1e-6 and a first-order (trapezoid-like) hold misses it by orders of magnitude."""
+    m = assemble(P)
+    fs, n = 20000.0, 800
+    t = np.arange(0, n + 1) / fs
+    q_of_t = _smooth_forcing(m.ndof, 4)
+    ref = _dop853(m.M, m.C, m.K, lambda tt: q_of_t(tt) - q_of_t(0.0), t,
+                  np.zeros(2 * m.ndof))[1:]
+    errs = {}
+    for hold in ((2, 6), (1, 1)):
+        integ = BlockIntegrator(m.M, m.C, m.K, fs, hold)
+        q = _run_on_grid(integ, lambda tt: q_of_t(tt) - q_of_t(0.0), n)
+        errs[hold] = max(np.sqrt(np.mean((q[:, i] - ref[:, i]) ** 2)) / ref[:, i].std()
+                         for i in range(m.ndof))
+    assert errs[(2, 6)] < 1e-6
+    assert errs[(1, 1)] > 100 * errs[(2, 6)] and errs[(1, 1)] > 1e-5

@@ -195,3 +195,32 @@
   new: "rows = np.ascontiguousarray(rows, dtype=np.float32)"
   tests: [test/test_files.py, -k, "round_trips and mf4"]
   why: "MF4 export must keep the simulated float64 values bit-exact"
+
+# --- model, excitation and load mapping (issue 9 code) ---------------------------------------
+- id: ks-coupling-row-swapped
+  file: crank_sim/model.py
+  old: '        [0.0, 0.0, c1, c2, p["k_thth"]],'
+  new: '        [0.0, 0.0, c2, c1, p["k_thth"]],'
+  tests: [test/test_model_asymmetric.py]
+  why: "issue 15 survivor - K_s row 5 with k_t1th and k_t2th exchanged"
+
+- id: load-crank2-tangential-from-crank1
+  file: crank_sim/simulation.py
+  old: "        Q[:, t2] += pins.tangential[:, 1]"
+  new: "        Q[:, t2] += pins.tangential[:, 0]"
+  tests: [test/test_model_asymmetric.py]
+  why: "issue 15 near-miss - the second crank's tangential force taken from crank 1"
+
+- id: model-gyroscopic-sign
+  file: crank_sim/model.py
+  old: "            G[i, iL], G[iL, i] = -2.0 * m_w * r, 2.0 * m_w * r"
+  new: "            G[i, iL], G[iL, i] = 2.0 * m_w * r, -2.0 * m_w * r"
+  tests: [test/test_model_asymmetric.py]
+  why: "gyroscopic pair u_n - phi_L with the sign flipped"
+
+- id: excitation-radial-force-sign
+  file: crank_sim/excitation.py
+  old: "        return PinForces(force * tang, -force * rad, np.broadcast_to(p, force.shape))"
+  new: "        return PinForces(force * tang, force * rad, np.broadcast_to(p, force.shape))"
+  tests: [test/test_model_asymmetric.py]
+  why: "radial pin force positive inward (gas pressure pulls the pin out)"
