@@ -7,7 +7,8 @@ rounding, ~1e-15 relative; test_kernels checks 1e-12 end to end):
   in real arithmetic on (re, im) pairs: project each load-grid row onto the modes
   (``V^-1 B``), the hold's FIR over the grid rows of each step (taps
   ``g_j(lambda)``), the pole recursion ``z <- exp(lambda h) z + w`` and the output
-  reconstruction ``x = Re(V diag(weight) z)``, one pass over the block.
+  reconstruction ``x = Re(V diag(weight) z)`` (projection and output as two matrix
+  products, the FIR and the poles in one loop over the steps).
 - :func:`generalised_loads`: the excitation table lookup (periodic cubic splines of the
   three unit pressure traces), the slider-crank kinematics, the pin forces and their
   assembly into the generalised load Q (:meth:`crank_sim.simulation.Simulator.loads`).
