@@ -167,3 +167,7 @@ def add_free_response(polr, poli, z0r, z0i, outm, out, tol):
             for c in range(nx):
                 out[k, c] += a * outm[m, c] + b * outm[nm + m, c]
     return out.shape[0]
+
+
+#: The kernels (warm_up compiles each; their ``stats`` tell a compile from a cache load).
+KERNELS = (modal_step, generalised_loads, add_free_response)

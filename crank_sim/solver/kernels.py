@@ -15,8 +15,9 @@ rounding, ~1e-15 relative; test_kernels checks 1e-12 end to end):
 
 The kernel in use is chosen at run time by ``CRANK_SIM_KERNEL=numpy|numba`` (default
 numba). Kernels compile at first use (``cache=True``: later processes load the machine
-code from numba's cache) with a one-line note on stderr; when numba is missing or fails
-to compile, the numpy path runs, after one warning.
+code from numba's cache) with a one-line note on stderr when it is a terminal (as the
+progress bars: scripts reading stderr see nothing); when numba is missing or fails to
+compile, the numpy path runs, after one warning.
 """
 
 from __future__ import annotations
@@ -104,7 +105,8 @@ def _compile():
                    "using the numpy kernels")
         return False
     took = time.perf_counter() - start
-    if took > 0.5:  # compiled now rather than loaded from the cache
+    misses = sum(sum(f.stats.cache_misses.values()) for f in mod.KERNELS)
+    if misses and sys.stderr.isatty():  # compiled now, not loaded from the cache
         print(f"crank_sim: compiled the numba kernels in {took:.1f} s (cached for later runs)",
               file=sys.stderr)
     return mod
