@@ -99,6 +99,7 @@ def reference_pressure(p: Parameters, scale: tuple[float, float], rpm: float, lo
     return lambda cyl, angle: exc.pressure(angle, load, cyl, rpm)
 
 
+@pytest.mark.usefixtures("kernel")  # the numpy and the compiled load path (solver.kernels)
 @pytest.mark.parametrize("misfire", [0, 1, 2])
 def test_load_on_every_coordinate_against_pin_forces(misfire):
     severity = 0.7
