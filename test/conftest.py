@@ -27,3 +27,14 @@ def kernel(request) -> Iterator[str]:
         if request.param == "numba":
             assert kernels.active() == "numba", "numba is pinned: its kernels must compile"
         yield request.param
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _compiled_kernels() -> None:
+    """Compile (or load) the numba kernels once, before any test starts a subprocess:
+    a cold compile (seconds on a busy machine) then happens here, not inside a node's or
+    a CLI run's start-up timeout; later processes load numba's cache."""
+    from crank_sim.solver import kernels
+
+    with kernels.using("numba"):
+        kernels.compiled()
