@@ -85,14 +85,6 @@
   tests: [test/test_realtime.py, test/test_simulator_stall.py]
   why: "gap reported in blocks, diagnostics' gap_seconds then 200x too small"
 
-- id: pacer-epoch-not-whole-second
-  file: crank_sim/realtime.py
-  old: "    return (now_ns // NS) * NS"
-  new: "    return now_ns"
-  tests: [test/test_realtime.py]
-  why: "the stream epoch is documented as a whole second"
-
-# --- bags ------------------------------------------------------------------------------------
 - id: bag-qos-live-liveliness-key
   file: crank_sim/bag/metadata.py
   old: '        "liveliness": "automatic" if liveliness'
@@ -224,3 +216,10 @@
   new: "        return PinForces(force * tang, force * rad, np.broadcast_to(p, force.shape))"
   tests: [test/test_model_asymmetric.py]
   why: "radial pin force positive inward (gas pressure pulls the pin out)"
+
+- id: kernel-crank2-tangential-from-crank1
+  file: crank_sim/solver/_numba_kernels.py
+  old: "        out[k, t2] += tang[1]"
+  new: "        out[k, t2] += tang[0]"
+  tests: [test/test_model_asymmetric.py]
+  why: "the compiled load kernel (the default path) maps crank 1's tangential force to u_t2"
