@@ -66,7 +66,10 @@
                       # cardan shaft. A bench puts the coupling mode below the idle firing
                       # frequency (800 rpm: order 1 = 13.3 Hz for the 360 deg twin) with margin:
                       # 7.2 Hz < 0.7 x 13.3 Hz; no mode between 9 and 300 Hz. Costs 38 deg of
-                      # static wind-up at 145 N m, which such couplings are built for
+                      # static wind-up at 145 N m (9 deg p-p at 1900 rpm full load). Order 0.5
+                      # of the pin forces crosses it at 866 rpm: only a misfire or cylinder
+                      # imbalance puts it in the torque (then the coupling swings ~80 deg p-p
+                      # at 866 rpm: keep idle above ~950 rpm when testing misfires)
     c_d: 1.5          # N m s/rad, estimate: rubber coupling, relative damping ~1 (psi), with the
                       # controller damping the coupling mode gets zeta = 0.20
     I_dyno: 0.5       # kg m^2, estimate: rotor of an eddy-current / AC dyno for ~100 kW (0.2-0.6)
@@ -74,6 +77,11 @@
                       # controller mode (bandwidth well below the coupling mode); holds the
                       # engine torque with a set-point lag ki phi_D = T (2 rad at 145 N m)
     dyno_kp: 10.0     # N m s/rad, estimate: speed loop proportional gain
+    dyno_feedforward: true  # bench controllers add a torque feed-forward: here the engine map's
+                      # mean brake torque at the current speed and load, so the PI's integral
+                      # state (phi_D) stays near 0; the engine then leads the set point only by
+                      # the coupling wind-up T/k_d, and the excitation is evaluated at that
+                      # actual mean crank angle (combustion where the crank wheel shows it)
     # --- engine excitation ---
     bore: 0.0805      # m, public: 80.5 mm; with the 86 mm stroke 875.4 cm^3
     conrod: 0.145     # m, estimate in the 135-150 mm range; lambda = R/l = 0.297

@@ -269,6 +269,26 @@ class EngineExcitation:
         theta = np.arange(5760) * (FOUR_PI / 5760)
         return float(np.mean(self.indicated_torque(theta, rpm * np.pi / 30.0, 0.0, load)))
 
+    def mean_brake_torque(self, rpm: ArrayLike, load: ArrayLike) -> np.ndarray:
+        """Mean brake torque, N m, at speeds (rpm) and loads, from a table over speed.
+
+        The pressure is linear in the load at a given speed (intake pressure, heat
+        release and exhaust pressure all are), so the mean indicated torque is
+        ``T0(rpm) + load (T1(rpm) - T0(rpm))``; T0, T1 are tabulated every 25 rpm
+        (1440 points per cycle; linear interpolation) at the first call.
+        """
+        if getattr(self, "_brake_table", None) is None:
+            grid = np.arange(0.0, 20000.0 + 1.0, 25.0)
+            theta = np.arange(1440) * (FOUR_PI / 1440)
+            t0, t1 = (self.indicated_torque(theta[None, :], (grid * np.pi / 30.0)[:, None], 0.0,
+                                            np.full((grid.size, 1), ld)).mean(axis=1)
+                      for ld in (0.0, 1.0))
+            self._brake_table = (grid, t0, t1 - t0)
+        grid, t0, dt = self._brake_table
+        rpm = np.asarray(rpm, dtype=float)
+        return (np.interp(rpm, grid, t0) + np.asarray(load) * np.interp(rpm, grid, dt)
+                - self.friction_torque(rpm))
+
     def friction_mep(self, rpm: ArrayLike) -> np.ndarray:
         """Friction mean effective pressure, Pa: f0 + f1 (N/1000) + f2 (N/1000)^2."""
         f0, f1, f2 = self._fmep

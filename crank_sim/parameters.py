@@ -191,6 +191,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     _p("dyno_ki", 70.0, "N m/rad", 0.0, 1e9,
        "dyno speed controller integral gain (acts as a spring to the set-point angle)",
        "boundary"),
+    _p("dyno_feedforward", True, "", None, None,
+       "dyno controller adds the engine map's mean brake torque to its PI output (keeps the "
+       "set-point lag near 0)", "boundary"),
     _p("dyno_kp", 10.0, "N m s/rad", 0.0, 1e7,
        "dyno speed controller proportional gain (acts as a damper to the set-point speed)",
        "boundary"),

@@ -33,7 +33,7 @@ import numpy as np
 from crank_sim.excitation import EngineExcitation
 from crank_sim.faults import cylinder_scale as fault_cylinder_scale
 from crank_sim.integrator import DEFAULT_HOLD, BlockIntegrator
-from crank_sim.model import CrankModel, assemble
+from crank_sim.model import DYNO_DOF, CrankModel, assemble
 from crank_sim.parameters import PARAMETERS, Parameters
 from crank_sim.progress import ambient as ambient_progress
 from crank_sim.solver import kernels
@@ -84,6 +84,27 @@ class Block:
         cat = lambda name: np.concatenate([getattr(b, name) for b in blocks])  # noqa: E731
         return Block(blocks[0].first_index, blocks[0].fs, *(cat(k) for k in (
             "q", "qd", "Q", "rpm", "load", "theta")))
+
+
+def bench_reference(model: CrankModel, p: Parameters) -> tuple[float, int | None] | None:
+    """(static wind-up per N m of brake torque, rad/(N m); dyno DOF index for the torque
+    feed-forward or None), or None on the free boundary.
+
+    The speed set point is the dyno's angle; the engine runs ahead of it by the
+    coupling's static wind-up ``T_b / k_d`` (plus ``T_b / dyno_ki`` without feed-forward,
+    the PI's integral state). The excitation is evaluated at that mean engine angle, so
+    combustion happens where the crank (and the crank wheel) actually is; with
+    ``dyno_feedforward`` the controller adds the map's mean brake torque at the current
+    speed and load to its PI output, as bench controllers do.
+    """
+    if model.boundary == "free":
+        return None
+    wind_up = 1.0 / p["k_d"]
+    if model.boundary == "dyno":
+        if p["dyno_feedforward"]:
+            return wind_up, model.index(DYNO_DOF)
+        return wind_up + 1.0 / p["dyno_ki"], None
+    return wind_up, None
 
 
 def _ramp(x0: float, target: float, rate: float, tau: np.ndarray):
@@ -168,6 +189,7 @@ class Simulator:
         i = m.index
         self._idx = (i("u_n1"), i("u_n2"), i("u_t1"), i("u_t2"), i("phi_L"))
         self._unbalance = p["m_rot"] * p["R"] - p["m_cw"] * p["r_cw"]  # kg m, per crank
+        self._bench = bench_reference(m, p)
 
     def matrices(self, omega: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(M, C, K) the integrator uses at speed omega (rad/s), full coordinates."""
@@ -283,14 +305,21 @@ class Simulator:
     def loads(self, kin: _Kinematics) -> np.ndarray:
         """Generalised load Q (N, ndof) for given crank kinematics (N and N m)."""
         p = self.params
+        brake = None
+        theta = kin.theta
+        if self._bench is not None:  # the engine's mean angle: the set point + static wind-up
+            brake = self.excitation.mean_brake_torque(kin.omega / RPM, kin.load)
+            theta = theta + brake * self._bench[0]
         if kernels.compiled() is not None:
-            Q = kernels.generalised_loads(self.excitation, kin.theta, kin.omega, kin.omega_dot,
+            Q = kernels.generalised_loads(self.excitation, theta, kin.omega, kin.omega_dot,
                                           kin.load, self._mr, self._idx, self._unbalance)
+            if brake is not None and self._bench[1] is not None:
+                Q[:, self._bench[1]] -= brake
             if self._P is not None:
                 r = self.model.rigid
                 Q -= np.outer(Q @ r, self._mr) / (r @ self._mr)
             return Q
-        pins = self.excitation.pin_forces(kin.theta, kin.omega, kin.omega_dot, kin.load)
+        pins = self.excitation.pin_forces(theta, kin.omega, kin.omega_dot, kin.load)
         n1, n2, t1, t2, phil = self._idx
         Q = -np.outer(kin.omega_dot, self._mr)
         centrifugal = self._unbalance * kin.omega**2
@@ -300,6 +329,8 @@ class Simulator:
         Q[:, t2] += pins.tangential[:, 1]
         Q[:, phil] += p["R"] * (pins.tangential[:, 0] + pins.tangential[:, 1]) - (
             self.excitation.friction_torque(kin.omega / RPM))
+        if brake is not None and self._bench[1] is not None:
+            Q[:, self._bench[1]] -= brake  # the dyno controller's torque feed-forward
         if self._P is not None:  # the rigid part only drives the speed-controlled rotation
             r = self.model.rigid
             Q -= np.outer(Q @ r, self._mr) / (r @ self._mr)
@@ -334,7 +365,11 @@ class Simulator:
         """Torque and main-bearing force rows (t first) of a block: topic -> (N, C)."""
         from crank_sim.physics.outputs import bench_streams
 
-        return bench_streams(self.model, self.params, block.t, block.q, block.qd, block.theta)
+        ff = 0.0
+        if self._bench is not None and self._bench[1] is not None:
+            ff = self.excitation.mean_brake_torque(block.rpm, block.load)
+        return bench_streams(self.model, self.params, block.t, block.q, block.qd, block.theta,
+                             ff)
 
     def _jump_load(self, omega_dot_jump: float, at: _Kinematics) -> np.ndarray:
         """The jump of Q when Omega' jumps (Q is linear in Omega'), at the jump's kinematics."""

@@ -30,7 +30,11 @@ def test_load_mapping_is_the_virtual_work_of_the_pin_forces():
     sim = Simulator(P.updated({"damper": "none"}))
     kin = cycle(4000.0, 0.7)
     Q = sim.loads(kin)
-    pins = sim.excitation.pin_forces(kin.theta, kin.omega, kin.omega_dot, kin.load)
+    # the engine runs ahead of the dyno's set-point angle by the coupling's static wind-up
+    brake = float(sim.excitation.mean_brake_torque(4000.0, 0.7))  # the table the node uses
+    assert brake == pytest.approx(sim.excitation.brake_torque(4000.0, 0.7), rel=1e-4)
+    pins = sim.excitation.pin_forces(kin.theta + brake / P["k_d"], kin.omega, kin.omega_dot,
+                                     kin.load)
     i = sim.model.index
     centrifugal = (P["m_rot"] * P["R"] - P["m_cw"] * P["r_cw"]) * (4000.0 * RPM) ** 2
     np.testing.assert_allclose(Q[:, i("u_n1")], pins.radial[:, 0] + centrifugal, rtol=1e-12)
@@ -39,7 +43,8 @@ def test_load_mapping_is_the_virtual_work_of_the_pin_forces():
     np.testing.assert_allclose(Q[:, i("phi_L")], P["R"] * pins.tangential.sum(axis=1)
                                - friction_torque(4000.0), rtol=1e-12, atol=1e-9)
     assert np.abs(Q[:, i("phi_P")]).max() == 0.0  # nothing drives the pulley directly
-    assert np.abs(Q[:, i("phi_D")]).max() == 0.0  # nor the dyno rotor (but for a ramp)
+    # the dyno rotor: its controller's feed-forward of the mean brake torque (N m)
+    np.testing.assert_allclose(Q[:, i("phi_D")], -brake, rtol=2e-4)
 
 
 @pytest.mark.parametrize("rpm, torque", [(1900.0, 145.0), (5500.0, 62.5e3 / (5500 * RPM))])
@@ -52,8 +57,13 @@ def test_full_load_static_coupling_torque_is_the_public_brake_torque(rpm, torque
     i = sim.model.index
     coupling = P["k_d"] * (q[i("phi_L")] - q[i("phi_D")])  # N m through the bench coupling
     assert coupling == pytest.approx(torque, rel=0.02)
-    assert P["dyno_ki"] * q[i("phi_D")] == pytest.approx(coupling, rel=1e-6)
-    assert q[i("phi_L")] > q[i("phi_D")] > 0  # the engine drives: flywheel leads, dyno lags
+    # the controller's feed-forward holds it: its integral state (phi_D) stays near 0
+    assert abs(P["dyno_ki"] * q[i("phi_D")]) < 0.01 * coupling
+    assert q[i("phi_L")] == pytest.approx(coupling / P["k_d"], rel=0.01)  # static wind-up
+    # without feed-forward the PI's integral state holds the torque: a set-point lag
+    plain = Simulator(P.updated({"speed_rpm": rpm, "load": 1.0, "dyno_feedforward": False}))
+    qp, _ = plain.state()
+    assert P["dyno_ki"] * qp[i("phi_D")] == pytest.approx(coupling, rel=1e-3)
 
 
 def test_speed_ramp_loads_the_bench_coupling_with_the_engine_inertia_torque():
@@ -141,3 +151,26 @@ def test_encoder_ias_at_1000_rpm_full_load_is_dominated_by_the_firing_order():
     coupling = amp[np.argmin(np.abs(orders - 7.2 * 60 / 1000))]
     assert coupling < 0.05 * amp.max()
     assert 100.0 < np.ptp(steady[:, 1]) < 600.0  # rpm peak to peak (README: 397)
+
+
+@pytest.mark.parametrize("load", [0.3, 1.0])
+def test_combustion_happens_where_the_crank_actually_is(load):
+    """HIL: the crank wheel follows theta + phi_L; the excitation must use the same angle.
+    At each cycle's pressure peak the actual crank angle theta + phi_L (what the wheel shows)
+    and the angle the excitation used agree within the dynamic swing (a few degrees), at any
+    load: no load-dependent phase offset (without the wind-up it would be ~40-150 deg)."""
+    from crank_sim.simulation import simulate
+
+    p = P.updated({"speed_rpm": 1900.0, "load": load})
+    r = simulate(p, 1.5)
+    sim = Simulator(p)
+    brake = sim.excitation.mean_brake_torque(r.rpm, r.load)
+    used = r.theta + brake / P["k_d"]  # the angle the excitation was evaluated at
+    actual = r.theta + r.q[:, r.dofs.index("phi_L")]
+    pressure = sim.excitation.pressure(used, r.load, 0, r.rpm)
+    cycle = int(round(120.0 / 1900.0 * r.fs))
+    peaks = [k * cycle + np.argmax(pressure[k * cycle:(k + 1) * cycle])
+             for k in range(int(0.8 * r.fs) // cycle, len(r.t) // cycle)]
+    offset = np.degrees(actual[peaks] - used[peaks])
+    assert np.abs(offset).max() < 5.0, offset
+    assert np.degrees(brake[0] / P["k_d"]) > 5.0  # the wind-up the reference carries

@@ -44,8 +44,10 @@ def test_paper_study_writes_pictures_and_summary(paper_summary):
         loads = case["loads"]
         # tau = 16 T / (pi d^3), written here
         d = Parameters()["d_journal"]
-        assert loads["shear_stress_alternating_mpa"] == pytest.approx(
-            16 * loads["shaft_torque_alternating_nm"] / (np.pi * d**3) / 1e6, rel=1e-9)
+        assert loads["front_shear_stress_alternating_mpa"] == pytest.approx(
+            16 * loads["front_shaft_torque_alternating_nm"] / (np.pi * d**3) / 1e6, rel=1e-9)
+        # the coupling carries the mean output torque: about the brake torque of the run
+        assert 40.0 < loads["output_torque_mean_nm"] < 160.0
         # each outer main bearing carries half of a throw's peak firing force (~44 kN)
         assert 10.0 < loads["main_bearing_peak_force_kn"]["mb1"] < 40.0
 

@@ -332,8 +332,13 @@ def sensor_streams(params: Parameters, result) -> dict:
 
     out = {}
     if params["bench_streams"] and result.theta is not None:
-        rows = bench_streams(assemble(params), params, result.t, result.q, result.qd,
-                             result.theta)
+        model = assemble(params)
+        ff = 0.0
+        if model.boundary == "dyno" and params["dyno_feedforward"]:
+            from crank_sim.excitation import EngineExcitation
+
+            ff = EngineExcitation(params).mean_brake_torque(result.rpm, result.load)
+        rows = bench_streams(model, params, result.t, result.q, result.qd, result.theta, ff)
         out.update({topic: (BENCH_COLUMNS[topic], r) for topic, r in rows.items()})
     for topic, sensor in make_sensors(params, result).items():  # the result carries M, C, K
         rows = [r for r in (sensor.process(b) for b in result_blocks(result)) if len(r)]

@@ -17,23 +17,26 @@ from crank_sim.parameters import Parameters
 from crank_sim.streams import DYNO_DOF, TOPIC_BEARING_FORCES, TOPIC_TORQUES
 
 
-def bench_torques(model: CrankModel, p: Parameters, q: np.ndarray, qd: np.ndarray
-                  ) -> np.ndarray:
+def bench_torques(model: CrankModel, p: Parameters, q: np.ndarray, qd: np.ndarray,
+                  feedforward: np.ndarray | float = 0.0) -> np.ndarray:
     """(N, 3) coupling, dyno and shaft torque in N m for q, qd of shape (N, ndof).
 
     coupling: through the bench coupling ``k_d (phi_L - phi_D) + c_d (phi_L' - phi_D')``
     (``phi_D`` = 0 on the ``driveline`` boundary, 0 torque on ``free``); dyno: what
-    the dyno controller applies to its rotor, ``dyno_ki phi_D + dyno_kp phi_D'``
-    (on ``driveline`` the rigid ground's torque, equal to the coupling torque);
-    shaft: the elastic torque in the crankshaft between the stations,
-    ``k_thth (phi_L - phi_P) + k_t1th u_t1 + k_t2th u_t2`` (the twist row of K_s).
+    the dyno controller applies to its rotor, ``dyno_ki phi_D + dyno_kp phi_D'`` plus
+    its torque ``feedforward`` (N m, per sample; on ``driveline`` the rigid ground's
+    torque, equal to the coupling torque); shaft: the elastic torque in the crankshaft
+    between the stations, ``k_thth (phi_L - phi_P) + k_t1th u_t1 + k_t2th u_t2`` (the
+    twist row of K_s: the front section, which carries the pulley and damper side's
+    inertia torque; the mean output torque flows through the flywheel station into the
+    coupling and is the coupling torque).
     """
     i = model.index
     phi_l, dphi_l = q[:, i("phi_L")], qd[:, i("phi_L")]
     if model.boundary == "dyno":
         phi_d, dphi_d = q[:, i(DYNO_DOF)], qd[:, i(DYNO_DOF)]
         coupling = p["k_d"] * (phi_l - phi_d) + p["c_d"] * (dphi_l - dphi_d)
-        dyno = p["dyno_ki"] * phi_d + p["dyno_kp"] * dphi_d
+        dyno = p["dyno_ki"] * phi_d + p["dyno_kp"] * dphi_d + feedforward
     elif model.boundary == "driveline":
         coupling = dyno = p["k_d"] * phi_l + p["c_d"] * dphi_l
     else:
@@ -71,12 +74,15 @@ def main_bearing_forces(model: CrankModel, q: np.ndarray, qd: np.ndarray,
 
 
 def bench_streams(model: CrankModel, p: Parameters, t: np.ndarray, q: np.ndarray,
-                  qd: np.ndarray, theta: np.ndarray) -> dict[str, np.ndarray]:
+                  qd: np.ndarray, theta: np.ndarray, feedforward: np.ndarray | float = 0.0
+                  ) -> dict[str, np.ndarray]:
     """The torque and main-bearing force streams (t first, columns as in
-    :data:`crank_sim.streams.BENCH_COLUMNS`) for samples at times t (s), q, qd (N, ndof)
-    and nominal crank angle theta (N,) rad."""
+    :data:`crank_sim.streams.BENCH_COLUMNS`) for samples at times t (s), q, qd (N, ndof),
+    set-point crank angle theta (N,) rad and the dyno's torque feed-forward (N m). The
+    throws' force directions follow the actual crank angle ``theta + phi_L``."""
     offsets = np.radians([0.0, float(p["cylinder2_offset"])])
-    pin = (np.asarray(theta)[:, None] - offsets) % (2.0 * np.pi)
+    angle = np.asarray(theta) + q[:, model.index("phi_L")]
+    pin = (angle[:, None] - offsets) % (2.0 * np.pi)
     tt = np.asarray(t)[:, None]
-    return {TOPIC_TORQUES: np.hstack([tt, bench_torques(model, p, q, qd)]),
+    return {TOPIC_TORQUES: np.hstack([tt, bench_torques(model, p, q, qd, feedforward)]),
             TOPIC_BEARING_FORCES: np.hstack([tt, main_bearing_forces(model, q, qd, pin)])}

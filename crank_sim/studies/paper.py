@@ -21,8 +21,10 @@ spectra and receptances, never asserted: bending identical with and without
 damper (expected without coupling), the damper's change of the tangential and
 radial bending (the radial one needs the speed term ``2 m_w R Omega``), and the
 ratios of the torsional peaks with/without damper. Each case also reports the
-alternating shaft torque, the torsional shear stress ``16 T / (pi d^3)`` at the
-journal (``d_journal``) and the peak main-bearing forces.
+alternating torque of the front shaft section (the twist between the stations) and
+the output torque at the bench coupling, each with the torsional shear stress
+``16 T / (pi d^3)`` at a journal of ``d_journal``, and the peak main-bearing forces
+(each throw's force shared equally by its two bearings: a simply supported split).
 """
 
 from __future__ import annotations
@@ -92,15 +94,19 @@ def _case(p: Parameters, duration: float, sweep: tuple[float, float] | None, set
              for m in damped_modes(model, omega=rpm_ref * np.pi / 30.0)]
     bench = bench_streams(model, p, result.t[keep], result.q[keep], result.qd[keep],
                           result.theta[keep])
-    shaft = bench[TOPIC_TORQUES][:, 3]
+    coupling, shaft = bench[TOPIC_TORQUES][:, 1], bench[TOPIC_TORQUES][:, 3]
     t_alt = float(np.max(np.abs(shaft - shaft.mean())))
     forces = bench[TOPIC_BEARING_FORCES][:, 1:].reshape(len(shaft), 3, 2)
-    loads = {"shaft_torque_alternating_nm": t_alt,
-             "shear_stress_alternating_mpa": float(shear_stress(t_alt, p["d_journal"])) / 1e6,
-             "shear_stress_mean_mpa": float(shear_stress(shaft.mean(), p["d_journal"])) / 1e6,
-             "main_bearing_peak_force_kn": {
-                 BEARING_COLUMNS[1 + 2 * k][:3]: float(np.hypot(*forces[:, k].T).max()) / 1e3
-                 for k in range(3)}}
+    d = p["d_journal"]
+    loads = {  # front: the twist section between the stations; output: at the coupling
+        "front_shaft_torque_alternating_nm": t_alt,
+        "front_shear_stress_alternating_mpa": float(shear_stress(t_alt, d)) / 1e6,
+        "output_torque_mean_nm": float(coupling.mean()),
+        "output_torque_alternating_nm": float(np.max(np.abs(coupling - coupling.mean()))),
+        "output_shear_stress_peak_mpa": float(shear_stress(np.abs(coupling).max(), d)) / 1e6,
+        "main_bearing_peak_force_kn": {
+            BEARING_COLUMNS[1 + 2 * k][:3]: float(np.hypot(*forces[:, k].T).max()) / 1e3
+            for k in range(3)}}
     return {"f": f, "spectra": spectra, "frf": frf, "modes": modes, "loads": loads}
 
 
