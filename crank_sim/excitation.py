@@ -270,24 +270,29 @@ class EngineExcitation:
         return float(np.mean(self.indicated_torque(theta, rpm * np.pi / 30.0, 0.0, load)))
 
     def mean_brake_torque(self, rpm: ArrayLike, load: ArrayLike) -> np.ndarray:
-        """Mean brake torque, N m, at speeds (rpm) and loads, from a table over speed.
+        """Mean brake torque, N m, at speeds (rpm) and loads (arrays broadcast).
 
-        The pressure is linear in the load at a given speed (intake pressure, heat
-        release and exhaust pressure all are), so the mean indicated torque is
-        ``T0(rpm) + load (T1(rpm) - T0(rpm))``; T0, T1 are tabulated every 25 rpm
-        (1440 points per cycle; linear interpolation) at the first call.
+        Exact and cheap: over a cycle at constant speed the reciprocating inertia does
+        no net work, and the pressure is ``p_int A + Q B + p_exh C``, so the mean
+        indicated torque is ``p_int tA + Q tB_i + p_exh tC`` with the mean torques of
+        the unit traces (computed once on 8192 points per cycle) and the engine map's
+        operating point; minus the friction torque.
         """
-        if getattr(self, "_brake_table", None) is None:
-            grid = np.arange(0.0, 20000.0 + 1.0, 25.0)
-            theta = np.arange(1440) * (FOUR_PI / 1440)
-            t0, t1 = (self.indicated_torque(theta[None, :], (grid * np.pi / 30.0)[:, None], 0.0,
-                                            np.full((grid.size, 1), ld)).mean(axis=1)
-                      for ld in (0.0, 1.0))
-            self._brake_table = (grid, t0, t1 - t0)
-        grid, t0, dt = self._brake_table
+        if getattr(self, "_trace_torques", None) is None:
+            theta = np.arange(8192) * (FOUR_PI / 8192)
+            pin = theta[:, None] - self.offsets
+            ang = theta[:, None] if self._same_pin else pin
+            s, c = np.sin(ang), np.cos(ang)
+            sb = self.lam * s
+            tang = s + c * sb / np.sqrt(1.0 - sb * sb)  # F_t / F
+            unit = [((self._pressure(pin, w) * tang).mean(axis=0) * self.area * self.R)
+                    for w in ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))]
+            cc = tang.mean(axis=0) * self.area * self.R * self.p_cc
+            self._trace_torques = (unit[0].sum(), unit[1] @ self.scale, unit[2].sum(), cc.sum())
+        ta, tb, tc, tcc = self._trace_torques
         rpm = np.asarray(rpm, dtype=float)
-        return (np.interp(rpm, grid, t0) + np.asarray(load) * np.interp(rpm, grid, dt)
-                - self.friction_torque(rpm))
+        p_int, q, p_exh = self.operating_point(rpm * (np.pi / 30.0), load)
+        return p_int * ta + q * tb + p_exh * tc - tcc - self.friction_torque(rpm)
 
     def friction_mep(self, rpm: ArrayLike) -> np.ndarray:
         """Friction mean effective pressure, Pa: f0 + f1 (N/1000) + f2 (N/1000)^2."""
