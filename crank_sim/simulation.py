@@ -33,6 +33,7 @@ import numpy as np
 from crank_sim.excitation import EngineExcitation
 from crank_sim.faults import cylinder_scale as fault_cylinder_scale
 from crank_sim.integrator import DEFAULT_HOLD, BlockIntegrator
+from crank_sim.io.result_store import ResultStore
 from crank_sim.model import DYNO_DOF, CrankModel, assemble
 from crank_sim.parameters import PARAMETERS, Parameters
 from crank_sim.progress import ambient as ambient_progress
@@ -546,6 +547,7 @@ class SimulationResult:
     Kc: np.ndarray | None = None
     theta: np.ndarray | None = None  # (N,) nominal crank angle in [0, 4 pi), rad
     matrices_rpm: float = 0.0  # the speed C and K are given at (C + Omega G, K - Omega^2 Kc)
+    store: ResultStore | None = None  # where the arrays live (in memory, or .npy files)
 
     @property
     def real_time_factor(self) -> float:
@@ -554,27 +556,45 @@ class SimulationResult:
 
 
 def estimate_batch_memory(params: Parameters, duration: float, output: str = "npz",
-                          store_Q: bool = True, itemsize: int = 8) -> int:
+                          store_Q: bool = True, itemsize: int = 8, bench_columns: int = 0,
+                          streamed: bool = False, block_samples: int = 4096) -> int:
     """Peak memory (bytes) of :func:`simulate` for ``duration`` s plus writing ``output``.
 
     The result is preallocated: ``t``, ``rpm``, ``load``, ``theta`` in float64 and ``q``,
-    ``qd`` (and ``Q`` if ``store_Q``), N x ndof, of ``itemsize`` bytes (4: float32); one
+    ``qd`` (and ``Q`` if ``store_Q``), N x ndof, of ``itemsize`` bytes (4: float32), plus
+    ``bench_columns`` float64 columns of derived streams (the bench streams: 11); one
     block's temporaries and the model and excitation tables add a few MB (measured peak
     22.2 MB for 4 s at 20 kHz, against 17.9 MB of result).
     Writing adds the CSV table (N x (3 + 2 ndof)) or, for bags, one copy of ``q``.
+    ``streamed``: the arrays go to files (a :class:`ResultStore` with a directory) and
+    the outputs are written in chunks, so only a few blocks are held.
     ``output``: ``npz``, ``csv``, ``bag`` or ``mcap``.
     """
     ndof = assemble(params).ndof
     n = int(round(duration * params["fs"]))
-    result = n * (8 * 4 + itemsize * ndof * (3 if store_Q else 2))
+    per_sample = 8 * (4 + bench_columns) + itemsize * ndof * (3 if store_Q else 2)
+    if streamed:
+        return 4 * block_samples * (per_sample + 8 * (3 + 2 * ndof)) + (8 << 20)
     write = {"csv": 8 * n * (3 + 2 * ndof), "bag": 8 * n * ndof, "mcap": 8 * n * ndof}
-    return result + write.get(output, 0) + (8 << 20)  # + block temporaries, tables
+    return n * per_sample + write.get(output, 0) + (8 << 20)  # + block temporaries, tables
+
+
+def estimate_stream_disk(params: Parameters, duration: float, output: str = "npz",
+                         store_Q: bool = True, itemsize: int = 8, bench_columns: int = 0) -> int:
+    """Disk (bytes) a streamed run needs: its ``.npy`` arrays, then the output beside them
+    (about as large; CSV about 17 characters a value)."""
+    ndof = assemble(params).ndof
+    n = int(round(duration * params["fs"]))
+    arrays = n * (8 * (4 + bench_columns) + itemsize * ndof * (3 if store_Q else 2))
+    written = 17 * n * (3 + 2 * ndof) if output == "csv" else arrays
+    return arrays + written
 
 
 def simulate(
     params: Parameters, duration: float, *, sweep: tuple[float, float] | None = None,
     block_samples: int = 4096, progress=None, cylinder_scale: tuple[float, float] = (1.0, 1.0),
     store_Q: bool = True, dtype: type | str = np.float64, workers: int = 1,
+    store: ResultStore | None = None, on_block=None,
 ) -> SimulationResult:
     """Run faster than real time for ``duration`` s.
 
@@ -583,13 +603,21 @@ def simulate(
     (the ramp rate limit is set to the sweep rate). ``progress(fraction)`` is
     called after each block (default: the enclosing :func:`crank_sim.progress.task`).
 
-    The results are preallocated and filled block by block. ``store_Q=False`` keeps no
+    The results are preallocated in ``store`` (default: a
+    :class:`~crank_sim.io.result_store.ResultStore` in memory; one with a directory
+    streams every array to ``.npy`` files as the blocks come, so memory stays at a few
+    blocks however long the run) and filled block by block. ``store_Q=False`` keeps no
     generalised load (``Q`` is None: (N, ndof) fewer bytes); ``dtype`` (``float64`` or
     ``float32``) is that of ``q``, ``qd`` and ``Q`` (the integration runs in float64
     either way; ``t``, ``rpm``, ``load`` and ``theta`` stay float64).
 
+    ``on_block(sim, start, block)``, if given, is called with every block in order
+    (``start``: its first row; its q, qd in float64), for outputs derived block by block
+    (bench streams, statistics); its time is not part of ``wall_time``.
+
     ``workers > 1`` splits a constant-speed run into that many time chunks run in
-    threads (:func:`_chunk_zero_state`); ramps, sweeps and the numpy kernels run serially.
+    threads (:func:`_run_chunks`); ramps, sweeps, streamed stores and the numpy kernels
+    run serially.
     """
     progress = progress if progress is not None else ambient_progress()
     if not duration > 0:
@@ -603,36 +631,57 @@ def simulate(
     sim = Simulator(params, cylinder_scale)
     if sweep is not None:
         sim.set_commands(speed_rpm=sweep[1])
+    store = store if store is not None else ResultStore()
     total = int(round(duration * params["fs"]))
     ndof = sim.model.ndof
-    q, qd = np.empty((total, ndof), dtype), np.empty((total, ndof), dtype)
-    Q = np.empty((total, ndof), dtype) if store_Q else None
-    rpm, load, theta = np.empty(total), np.empty(total), np.empty(total)
-    first, done = sim.index + 1, 0
+    fields = {"t": ((total,), np.float64), "q": ((total, ndof), dtype),
+              "qd": ((total, ndof), dtype), "rpm": ((total,), np.float64),
+              "load": ((total,), np.float64), "theta": ((total,), np.float64)}
+    if store_Q:
+        fields["Q"] = ((total, ndof), dtype)
+    arrays = {name: store.allocate(name, shape, dt) for name, (shape, dt) in fields.items()}
+    arrays.setdefault("Q", None)
+    first, done, hooks = sim.index + 1, 0, 0.0
     start = time.perf_counter()
-    bounds = _chunk_bounds(sim, total, workers if sweep is None else 1, block_samples)
+    chunked = workers > 1 and sweep is None and not store.streaming
+    bounds = _chunk_bounds(sim, total, workers if chunked else 1, block_samples)
     if len(bounds) > 2:
-        out = {"q": q, "qd": qd, "Q": Q, "rpm": rpm, "load": load, "theta": theta}
-        _run_chunks(sim, bounds, block_samples, out, progress)
+        _run_chunks(sim, bounds, block_samples, arrays, progress)
+        store.write("t", 0, sample_times(first, total, sim.fs))
         done = total
+        if on_block is not None:  # after the chunks: their states are final only now
+            t_hook = time.perf_counter()
+            for a in range(0, total, block_samples):
+                rows = slice(a, min(a + block_samples, total))
+                on_block(sim, a, Block(first + a, sim.fs, *(
+                    None if arrays.get(k) is None else arrays[k][rows]
+                    for k in ("q", "qd", "Q", "rpm", "load", "theta"))))
+            hooks += time.perf_counter() - t_hook
     while done < total:
         n = min(block_samples, total - done)
         b = sim.advance(n)
-        rows = slice(done, done + n)
-        q[rows], qd[rows], rpm[rows], load[rows], theta[rows] = b.q, b.qd, b.rpm, b.load, b.theta
-        if Q is not None:
-            Q[rows] = b.Q
+        for name, values in (("t", b.t), ("q", b.q), ("qd", b.qd), ("rpm", b.rpm),
+                             ("load", b.load), ("theta", b.theta), ("Q", b.Q)):
+            if name in fields:
+                store.write(name, done, values)
+        if on_block is not None:
+            t_hook = time.perf_counter()
+            on_block(sim, done, b)
+            hooks += time.perf_counter() - t_hook
         done += n
         if progress is not None:
             progress(done / total)
-    wall = time.perf_counter() - start
+    wall = time.perf_counter() - start - hooks
+    store.close()
     m = sim.model
     # The matrices at the run's speed (the start speed of a sweep): C + Omega G, K - Omega^2 Kc.
     M, C, K = sim.matrices(float(params["speed_rpm"]) * RPM)
+    get = store.array
     return SimulationResult(
-        t=sample_times(first, total, sim.fs), epoch_ns=0, fs=sim.fs, dofs=m.dofs, q=q, qd=qd,
-        Q=Q, rpm=rpm, load=load, M=M, C=C, K=K, wall_time=wall, G=m.G, Kc=m.Kc,
-        theta=theta, matrices_rpm=float(params["speed_rpm"]))
+        t=get("t"), epoch_ns=0, fs=sim.fs, dofs=m.dofs, q=get("q"), qd=get("qd"),
+        Q=get("Q") if store_Q else None, rpm=get("rpm"), load=get("load"), M=M, C=C, K=K,
+        wall_time=wall, G=m.G, Kc=m.Kc, theta=get("theta"),
+        matrices_rpm=float(params["speed_rpm"]), store=store)
 
 
 def _chunk_bounds(sim: Simulator, total: int, workers: int, block: int) -> list[int]:

@@ -102,18 +102,38 @@ def write_npz(path: Path, result, extra_streams: dict | None = None,
     ``sensors/wheel_edges`` is stored as ``wheel_edges`` and ``wheel_edges_columns``.
     ``fields``: which of :data:`NPZ_FIELDS` to store (None: every one the result holds);
     ``t``, ``dofs``, the matrices, ``fs`` and ``epoch_ns`` are always stored.
+    The members are written one at a time, uncompressed, as ``numpy.savez`` does; an
+    array the run streamed to a ``.npy`` file (:class:`~crank_sim.io.result_store.ResultStore`)
+    is copied from that file, 16 MB at a time, never read into memory.
     """
-    streams_npz = {}
+    import shutil
+    import zipfile
+
+    members = {"t": result.t}
+    chosen = NPZ_FIELDS if fields is None else fields
+    members.update({f: getattr(result, f) for f in NPZ_FIELDS if f in chosen
+                    and getattr(result, f, None) is not None})
+    members.update(dofs=np.array(result.dofs), M=result.M, C=result.C, K=result.K, G=result.G,
+                   Kc=result.Kc, matrices_rpm=result.matrices_rpm, fs=result.fs,
+                   epoch_ns=result.epoch_ns)
+    files = {}
+    store = getattr(result, "store", None)
     for topic, (cols, rows) in (extra_streams or {}).items():
         name = topic.rsplit("/", 1)[-1]
-        streams_npz[name], streams_npz[f"{name}_columns"] = rows, np.array(cols)
-    chosen = NPZ_FIELDS if fields is None else fields
-    arrays = {f: getattr(result, f) for f in NPZ_FIELDS if f in chosen
-              and getattr(result, f, None) is not None}
-    with _open_output(path, "wb") as fh:
-        np.savez(fh, t=result.t, **arrays, dofs=np.array(result.dofs), M=result.M, C=result.C,
-                 K=result.K, G=result.G, Kc=result.Kc, matrices_rpm=result.matrices_rpm,
-                 fs=result.fs, epoch_ns=result.epoch_ns, **streams_npz)
+        members[name], members[f"{name}_columns"] = rows, np.array(cols)
+        if store is not None and store.npy_path(topic) is not None:
+            files[name] = store.npy_path(topic)
+    if store is not None:
+        files.update({f: store.npy_path(f) for f in members if store.npy_path(f) is not None})
+    with _open_output(path, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_STORED,
+                                                        allowZip64=True) as zf:
+        for name, value in members.items():
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as member:
+                if name in files:
+                    with open(files[name], "rb") as src:
+                        shutil.copyfileobj(src, member, 16 << 20)
+                else:
+                    np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
 
 
 def parse_fields(text: str) -> tuple[str, ...]:
@@ -128,15 +148,20 @@ def parse_fields(text: str) -> tuple[str, ...]:
     return names
 
 
-def write_csv(path: Path, result) -> None:
+def write_csv(path: Path, result, chunk: int = 65536) -> None:
+    """``t, rpm, load, q..., qd...`` with a header naming units, ``chunk`` rows at a time."""
     from crank_sim.model import dof_unit
 
     names = ["t [s]", "rpm [rpm]", "load [1]"]
     names += [f"{d} [{dof_unit(d)}]" for d in result.dofs]
     names += [f"d{d}/dt [{dof_unit(d)}/s]" for d in result.dofs]
-    data = np.column_stack([result.t, result.rpm, result.load, result.q, result.qd])
     with _open_output(path, "w") as fh:
-        np.savetxt(fh, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+        fh.write(",".join(names) + "\n")
+        for a in range(0, len(result.t), chunk):
+            s = slice(a, a + chunk)
+            data = np.column_stack([result.t[s], result.rpm[s], result.load[s], result.q[s],
+                                    result.qd[s]])
+            np.savetxt(fh, data, delimiter=",", fmt="%.10g")
 
 
 #: ``--out`` suffix -> kind; a name without suffix (or ending in "/") is a bag directory.
@@ -145,7 +170,8 @@ OUT_SUFFIXES = {".npz": "npz", ".csv": "csv", ".mf4": "mf4", ".tdms": "tdms", ".
 FILE_KINDS = ("npz", "csv", "mf4", "tdms")
 #: Environment variable: memory budget (MB) of a batch run, instead of half the available RAM.
 MEMORY_ENV = "CRANK_SIM_MAX_MEMORY_MB"
-#: Share of the available RAM a batch run may plan to use (the documented default cap).
+#: Share of the available RAM a batch run may plan to use (the documented default cap);
+#: a run that needs more streams its arrays through files beside the output.
 MEMORY_SHARE = 0.5
 
 
@@ -226,7 +252,7 @@ def _commit_output(tmp: Path, out: Path, force: bool) -> None:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from crank_sim.cli import CliError
-    from crank_sim.simulation import estimate_batch_memory, simulate
+    from crank_sim.simulation import simulate
 
     extra = {}
     for flag, key, value in (("--rpm", "speed_rpm", args.rpm), ("--load", "load", args.load),
@@ -258,32 +284,96 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise CliError(f"--fields applies to .npz output only (--out '{out}')")
     # Q only when stored or when the accelerometer needs it (M q'' = Q - C q' - K q).
     store_q = "Q" in fields or bool(params["accelerometer_enabled"])
-    need = estimate_batch_memory(params, args.duration, output=kind, store_Q=store_q,
-                                 itemsize=np.dtype(args.dtype).itemsize)
-    limit, how = memory_limit_bytes()
-    if need > limit:
-        raise CliError(
-            f"--fs {params['fs']:g} --duration {args.duration:g}: the run needs about "
-            f"{need / 1e9:.1f} GB of memory ({int(round(args.duration * params['fs']))} samples "
-            f"held in memory), more than the limit of {limit / 1e6:.0f} MB ({how}); "
-            "shorten --duration or lower --fs")
+    stream_dir = _plan_memory(args, params, kind, out, store_q)
     from crank_sim import progress
+    from crank_sim.io.batch_outputs import BlockOutputs
+    from crank_sim.io.result_store import ResultStore
+    from crank_sim.model import assemble
 
-    with progress.task(f"simulate {args.duration:g} s", total=1.0, unit="run"):
-        result = simulate(params, args.duration, sweep=sweep, store_Q=store_q,
-                          dtype=args.dtype, workers=args.workers)
+    store = ResultStore(stream_dir)
+    total = int(round(args.duration * params["fs"]))
+    outputs = BlockOutputs(store, total, assemble(params).ndof, bool(params["bench_streams"]))
+    try:
+        with progress.task(f"simulate {args.duration:g} s", total=1.0, unit="run"):
+            result = simulate(params, args.duration, sweep=sweep, store_Q=store_q,
+                              dtype=args.dtype, workers=args.workers, store=store,
+                              on_block=outputs)
+        extra = sensor_streams(params, result, outputs.streams())
+        _write_output(args, kind, out, result, extra, fields)
+    finally:
+        store.discard()
+    summary = {
+        "out": str(out), "duration_s": len(result.t) / result.fs, "samples": len(result.t),
+        "fs_hz": result.fs, "dofs": list(result.dofs), "wall_time_s": result.wall_time,
+        "real_time_factor": result.real_time_factor,
+        "rms": {d: float(v) for d, v in zip(result.dofs, outputs.rms(), strict=True)},
+        "streamed": stream_dir is not None,
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"wrote {out}: {summary['samples']} samples at {result.fs:g} Hz, "
+              f"real-time factor {result.real_time_factor:.0f}"
+              + (" (streamed through disk)" if stream_dir is not None else ""))
+    return 0
+
+
+def _plan_memory(args: argparse.Namespace, params: Parameters, kind: str, out: Path,
+                 store_q: bool) -> Path | None:
+    """Where the run's arrays go: None (memory) when they fit the memory budget, else a
+    directory beside the output to stream them through; CliError when neither fits."""
+    import shutil
+
+    from crank_sim.cli import CliError
+    from crank_sim.simulation import estimate_batch_memory, estimate_stream_disk
+    from crank_sim.streams import BENCH_COLUMNS
+
+    sizes = {"output": kind, "store_Q": store_q, "itemsize": np.dtype(args.dtype).itemsize,
+             "bench_columns": sum(map(len, BENCH_COLUMNS.values())) if params["bench_streams"]
+             else 0}
+    need = estimate_batch_memory(params, args.duration, **sizes)
+    limit, how = memory_limit_bytes()
+    if need <= limit:
+        return None
+    samples = int(round(args.duration * params["fs"]))
+    head = (f"--fs {params['fs']:g} --duration {args.duration:g}: the run needs about "
+            f"{_size(need)} of memory ({samples} samples held in memory), more than the "
+            f"limit of {limit / 1e6:.0f} MB ({how})")
+    streamed = estimate_batch_memory(params, args.duration, streamed=True, **sizes)
+    if streamed > limit:
+        raise CliError(f"{head}; streamed through disk it still needs {_size(streamed)}; "
+                       "shorten --duration or lower --fs")
+    disk = estimate_stream_disk(params, args.duration, **sizes)
+    free = shutil.disk_usage(out.parent).free
+    if disk > free:
+        raise CliError(f"{head}; streamed through disk it needs about {_size(disk)} of "
+                       f"disk, more than the {_size(free)} free in '{out.parent}'; "
+                       "shorten --duration or lower --fs")
+    return out.parent / f".{out.name.rstrip('/') or 'run'}.{os.getpid()}.arrays"
+
+
+def _size(nbytes: float) -> str:
+    """Bytes as ``12.3 GB`` (from 1 GB) or ``15 MB``."""
+    return f"{nbytes / 1e9:.1f} GB" if nbytes >= 1e9 else f"{nbytes / 1e6:.0f} MB"
+
+
+def _write_output(args: argparse.Namespace, kind: str, out: Path, result, extra: dict,
+                  fields: tuple[str, ...]) -> None:
+    """Write the finished run to ``out`` (files under a temporary name, then renamed)."""
+    from crank_sim.cli import CliError
+
     if kind in FILE_KINDS:
         tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp{out.suffix}")
         try:
             if kind == "npz":
-                write_npz(tmp, result, sensor_streams(params, result), fields)
+                write_npz(tmp, result, extra, fields)
             elif kind == "csv":
                 write_csv(tmp, result)
             else:
                 from crank_sim.io.files import FileFormatError, export_result
 
                 try:
-                    export_result(result, tmp, sensor_streams(params, result))
+                    export_result(result, tmp, extra)
                 except FileFormatError as exc:
                     raise CliError(f"--out '{out}': {str(exc).replace(str(tmp), str(out))}"
                                    ) from None
@@ -296,42 +386,35 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                            "nothing was written", code=1) from None
         finally:
             tmp.unlink(missing_ok=True)
-    else:
-        from crank_sim.bag import BagError, BagWriteError, write_result_bag
+        return
+    from crank_sim.bag import BagError, BagWriteError, write_result_bag
 
-        try:
-            write_result_bag(result, out, extra_streams=sensor_streams(params, result))
-        except BagWriteError as exc:  # disk full ...: a finished, shorter bag
-            raise CliError(f"--out '{out}': {exc}", code=1) from None
-        except BagError as exc:  # existing non-empty bag, cannot create ...
-            raise CliError(f"--out '{out}': {exc}") from None
-        except OSError as exc:
-            raise CliError(f"--out '{out}': cannot write ({exc.strerror or exc})") from None
-    summary = {
-        "out": str(out), "duration_s": len(result.t) / result.fs, "samples": len(result.t),
-        "fs_hz": result.fs, "dofs": list(result.dofs), "wall_time_s": result.wall_time,
-        "real_time_factor": result.real_time_factor,
-        "rms": {d: float(np.sqrt(np.mean((result.q[:, i] - result.q[:, i].mean()) ** 2)))
-                for i, d in enumerate(result.dofs)},
-    }
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        print(f"wrote {out}: {summary['samples']} samples at {result.fs:g} Hz, "
-              f"real-time factor {result.real_time_factor:.0f}")
-    return 0
+    try:
+        write_result_bag(result, out, extra_streams=extra)
+    except BagWriteError as exc:  # disk full ...: a finished, shorter bag
+        raise CliError(f"--out '{out}': {exc}", code=1) from None
+    except BagError as exc:  # existing non-empty bag, cannot create ...
+        raise CliError(f"--out '{out}': {exc}") from None
+    except OSError as exc:
+        raise CliError(f"--out '{out}': cannot write ({exc.strerror or exc})") from None
 
 
-def sensor_streams(params: Parameters, result) -> dict:
+def sensor_streams(params: Parameters, result, bench: dict | None = None) -> dict:
     """The bench streams and the enabled sensor streams of a batch run: topic -> (columns,
-    rows), as the live node publishes them."""
-    from crank_sim.model import assemble
-    from crank_sim.physics.outputs import bench_streams
+    rows), as the live node publishes them.
+
+    ``bench``: the bench streams the run computed block by block
+    (:meth:`crank_sim.io.batch_outputs.BlockOutputs.streams`); None computes them here
+    from the result.
+    """
     from crank_sim.sensors import make_sensors, result_blocks
     from crank_sim.streams import BENCH_COLUMNS, SENSOR_COLUMNS
 
-    out = {}
-    if params["bench_streams"] and result.theta is not None:
+    out = dict(bench or {})
+    if bench is None and params["bench_streams"] and result.theta is not None:
+        from crank_sim.model import assemble
+        from crank_sim.physics.outputs import bench_streams
+
         model = assemble(params)
         ff = 0.0
         if model.boundary == "dyno" and params["dyno_feedforward"]:
