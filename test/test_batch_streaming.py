@@ -1,0 +1,155 @@
+"""Issue 13, output without waste: batch runs stream through files when they do not fit
+in memory, and derive their bench streams block by block.
+
+References are independent of the streaming code: the in-memory run (the arrays the
+old path held), the bench streams computed afterwards from the whole result by
+:func:`crank_sim.physics.outputs.bench_streams`, and numpy's own statistics.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from crank_sim.cli import main
+from crank_sim.excitation import EngineExcitation
+from crank_sim.io.batch_outputs import BlockOutputs
+from crank_sim.io.result_store import ResultStore
+from crank_sim.model import assemble
+from crank_sim.parameters import Parameters
+from crank_sim.physics.outputs import bench_streams
+from crank_sim.simulation import simulate
+from crank_sim.streams import BENCH_COLUMNS
+
+ROOT = Path(__file__).resolve().parents[1]
+FIELDS = ("t", "q", "qd", "Q", "rpm", "load", "theta")
+
+
+def test_store_appends_rows_in_order_and_reads_them_back(tmp_path):
+    rng = np.random.default_rng(1)
+    data = rng.standard_normal((10, 3)).astype(np.float32)
+    store = ResultStore(tmp_path / "arrays")
+    assert store.streaming and store.allocate("x", data.shape, np.float32) is None
+    store.write("x", 0, data[:4])
+    with pytest.raises(ValueError, match="in order"):
+        store.write("x", 5, data[5:])
+    with pytest.raises(RuntimeError):
+        store.array("x")
+    store.write("x", 4, data[4:])
+    with pytest.raises(ValueError, match="more than"):
+        store.write("x", 10, data[:1])
+    store.close()
+    assert np.array_equal(np.load(store.npy_path("x")), data)  # a plain .npy file
+    assert np.array_equal(store.array("x"), data)
+    store.discard()
+    assert not (tmp_path / "arrays").exists()
+
+
+def test_store_refuses_a_file_with_missing_rows(tmp_path):
+    store = ResultStore(tmp_path)
+    store.allocate("x", (5,))
+    store.write("x", 0, np.zeros(3))
+    with pytest.raises(ValueError, match="3 of 5 rows"):
+        store.close()
+
+
+def test_in_memory_store_is_plain_arrays():
+    store = ResultStore()
+    arr = store.allocate("x", (4, 2))
+    store.write("x", 2, np.ones((2, 2)))
+    assert not store.streaming and store.array("x") is arr and store.npy_path("x") is None
+    assert np.array_equal(arr[2:], np.ones((2, 2)))
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_streamed_run_equals_the_in_memory_run_bit_for_bit(tmp_path, dtype):
+    p = Parameters().updated({"speed_rpm": 2500.0})
+    args = dict(sweep=(2500.0, 3500.0), block_samples=777, dtype=dtype, progress=None)
+    ref = simulate(p, 0.2, **args)
+    store = ResultStore(tmp_path / "run")
+    got = simulate(p, 0.2, store=store, **args)
+    assert got.store is store
+    for name in FIELDS:
+        a, b = getattr(ref, name), getattr(got, name)
+        assert isinstance(b, np.memmap) and b.dtype == a.dtype and np.array_equal(a, b), name
+    store.discard()
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_block_outputs_equal_the_streams_computed_afterwards(workers):
+    """Bench streams block by block (also after parallel chunks) = computed on the whole run."""
+    p = Parameters().updated({"speed_rpm": 3000.0})
+    duration, fs = 0.5, p["fs"]
+    store = ResultStore()
+    total = int(round(duration * fs))
+    outputs = BlockOutputs(store, total, assemble(p).ndof, bench=True)
+    res = simulate(p, duration, block_samples=1024, store=store, on_block=outputs,
+                   workers=workers, progress=None)
+    ff = EngineExcitation(p).mean_brake_torque(res.rpm, res.load)
+    ref = bench_streams(assemble(p), p, res.t, res.q, res.qd, res.theta, ff)
+    got = outputs.streams()
+    assert set(got) == set(BENCH_COLUMNS) == set(ref)
+    for topic, (cols, rows) in got.items():
+        assert cols == BENCH_COLUMNS[topic] and rows.shape == ref[topic].shape
+        scale = np.abs(ref[topic]).max(axis=0)
+        assert np.all(np.abs(rows - ref[topic]) <= 1e-12 * scale + 1e-300), topic
+    np.testing.assert_allclose(outputs.rms(), res.q.std(axis=0), rtol=1e-10, atol=0)
+
+
+def _cli(tmp_path: Path, out: str, budget_mb: float | None, duration: float = 1.0):
+    env = {k: v for k, v in os.environ.items() if k != "CRANK_SIM_MAX_MEMORY_MB"}
+    if budget_mb is not None:
+        env["CRANK_SIM_MAX_MEMORY_MB"] = str(budget_mb)
+    code = ("import resource, sys; from crank_sim.cli import main; rc = main(sys.argv[1:]); "
+            "print('MAXRSS', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(rc)")
+    res = subprocess.run([sys.executable, "-c", code, "simulate", "--duration", str(duration),
+                          "--rpm", "3000", "--out", out, "--json", "--quiet"], cwd=tmp_path,
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.splitlines()
+    return __import__("json").loads(lines[-2]), int(lines[-1].split()[1]) * 1024
+
+
+def test_cli_streams_what_does_not_fit_and_writes_the_same_file(tmp_path):
+    small, _ = _cli(tmp_path, "mem.npz", None, duration=4.0)
+    assert small["streamed"] is False
+    streamed, _ = _cli(tmp_path, "disk.npz", 20, duration=4.0)
+    assert streamed["streamed"] is True and streamed["rms"] == pytest.approx(small["rms"])
+    a, b = np.load(tmp_path / "mem.npz"), np.load(tmp_path / "disk.npz")
+    assert sorted(a.files) == sorted(b.files)
+    for k in a.files:
+        assert np.array_equal(a[k], b[k]), k
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["disk.npz", "mem.npz"]  # no leftovers
+
+
+def test_streamed_run_holds_a_few_blocks_not_the_run(tmp_path):
+    """Peak RSS over a 0.05 s run: the 30 s in-memory run adds its arrays, the streamed
+    run adds a small fraction of them."""
+    _, base = _cli(tmp_path, "base.npz", None, duration=0.05)
+    info, in_memory = _cli(tmp_path, "mem.npz", None, duration=30.0)
+    arrays = 600_000 * 8 * (4 + sum(map(len, BENCH_COLUMNS.values())) + 2 * len(info["dofs"]))
+    info, streamed = _cli(tmp_path, "disk.npz", 60, duration=30.0)
+    assert info["streamed"] is True
+    assert in_memory - base > 0.8 * arrays, (base, in_memory, arrays)
+    assert streamed - base < 0.2 * arrays, (base, streamed, arrays)
+
+
+def test_interrupted_streamed_run_leaves_no_files(tmp_path, monkeypatch):
+    calls = []
+
+    def interrupt(self, sim, start, block):
+        calls.append(start)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+
+    monkeypatch.setenv("CRANK_SIM_MAX_MEMORY_MB", "20")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(BlockOutputs, "__call__", interrupt)
+    assert main(["simulate", "--duration", "4", "--out", "a.npz", "--quiet"]) == 130
+    assert len(calls) == 3 and list(tmp_path.iterdir()) == []
