@@ -8,6 +8,8 @@
   B  per-block cost of ``Simulator.advance(200)`` (the live node's 10 ms block), both kernels
   C  loop-only RTF against fs (10-100 kHz) and damper type, both kernels
   D  the same problem by ``solve_ivp`` DOP853 (rtol 1e-8) and ``lsim`` (from bench_integrator)
+  E  the floor under end to end: a fresh interpreter, numpy and numba imports, a 1 ms
+     run, and writing the run's bytes
 
 RTF = simulated s / wall s; medians of ``--repeats`` (default 3). Targets (issue 13, not
 timed tests): end to end >= 1000 with 2 cores and >= 500 with one; loop only >= 1500 with
@@ -73,11 +75,14 @@ def section_a(repeats: int, duration: float) -> dict:
             print(f"   {'fixed cost (1 ms run)':34s} {kernel:6s} {1:7d} {wall:9.3f}")
             out[("fixed", kernel, 1)] = (wall, loop)
         cases = (("constant 3000 rpm", ["--rpm", "3000"]),
+                 ("same, float32, no bench streams", ["--rpm", "3000", "--dtype", "float32",
+                                                      "--set", "bench_streams=false"]),
                  ("sweep 1000-6000 rpm", ["--sweep", "1000:6000"]))
         for name, extra in cases:
             for kernel in KERNELS:
                 for workers in (1, 2):
-                    if workers == 2 and (kernel == "numpy" or "--sweep" in extra):
+                    if workers == 2 and (kernel == "numpy" or "--sweep" in extra
+                                         or "float32" in extra):
                         continue  # chunks: constant speed with the numba kernels only
                     args = ["--duration", f"{duration:g}", *extra, "--workers", str(workers)]
                     wall, loop = median_of(lambda k=kernel, a=args: cli_run(k, a, path),
@@ -157,6 +162,46 @@ def section_d(numba_loop_rtf: float | None) -> None:
     print(line)
 
 
+def section_e(duration: float, repeats: int) -> None:
+    """What a fresh process costs before and after the loop: the floor under end to end."""
+    print(f"\nE  the floor under end to end ({duration:g} s at 20 kHz), median of {repeats} "
+          "fresh processes")
+    py = [sys.executable]
+    steps = (("interpreter (python -c pass)", py + ["-c", "pass"]),
+             ("+ import numpy", py + ["-c", "import numpy"]),
+             ("+ import numpy, numba", py + ["-c", "import numpy, numba"]),
+             ("+ crank_sim simulate, 1 ms run", py + ["-m", "crank_sim", "simulate", "--duration",
+                                                      "0.001", "--out", "{out}", "--force",
+                                                      "--quiet"]))
+    with tempfile.TemporaryDirectory() as tmp:
+        out = str(Path(tmp) / "x.npz")
+        for name, cmd in steps:
+            walls = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                subprocess.run([c.replace("{out}", out) for c in cmd], cwd=ROOT, check=True,
+                               capture_output=True)
+                walls.append(time.perf_counter() - t0)
+            wall = statistics.median(walls)
+            print(f"   {name:34s} {wall:6.3f} s  (caps a {duration:g} s run at RTF "
+                  f"{duration / wall:.0f})")
+        n = int(round(duration * 20000.0))
+        for label, nbytes in (("default npz (q, qd, t, bench streams)", n * 8 * (16 + 1 + 11)),
+                              ("q, qd float32 only", n * 4 * 16 + n * 8)):
+            data = np.ones(nbytes // 8)
+            walls = []
+            for _ in range(repeats):
+                path = Path(tmp) / "w.bin"
+                t0 = time.perf_counter()
+                with open(path, "wb") as fh:
+                    fh.write(data.data)
+                walls.append(time.perf_counter() - t0)
+                path.unlink()
+            wall = statistics.median(walls)
+            print(f"   write {label:32s} {nbytes / 1e6:5.0f} MB in {wall:.3f} s "
+                  f"({nbytes / 1e6 / wall:.0f} MB/s, page cache)")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter runs (5 s end to end)")
@@ -171,6 +216,7 @@ def main() -> int:
     section_c(1.0 if args.quick else 2.0, args.repeats)
     best = a.get(("constant 3000 rpm", "numba", 1))
     section_d(duration / best[1] if best else None)
+    section_e(duration, args.repeats)
     load = os.getloadavg()
     print(f"\nload average at the end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     return 0
