@@ -109,8 +109,8 @@ def _cli(tmp_path: Path, out: str, budget_mb: float | None, duration: float = 1.
     code = ("import resource, sys; from crank_sim.cli import main; rc = main(sys.argv[1:]); "
             "print('MAXRSS', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(rc)")
     res = subprocess.run([sys.executable, "-c", code, "simulate", "--duration", str(duration),
-                          "--rpm", "3000", "--out", out, "--json", "--quiet", "--force"], cwd=tmp_path,
-                         env=env, capture_output=True, text=True, timeout=300)
+                          "--rpm", "3000", "--out", out, "--json", "--quiet", "--force"],
+                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
     return __import__("json").loads(lines[-2]), int(lines[-1].split()[1]) * 1024
@@ -155,3 +155,16 @@ def test_interrupted_streamed_run_leaves_no_files(tmp_path, monkeypatch):
     monkeypatch.setattr(BlockOutputs, "__call__", interrupt)
     assert main(["simulate", "--duration", "4", "--out", "a.npz", "--quiet"]) == 130
     assert len(calls) == 3 and list(tmp_path.iterdir()) == []
+
+
+def test_large_runs_stream_even_when_memory_would_hold_them(tmp_path, monkeypatch, capsys):
+    import json
+
+    from crank_sim.cli import core
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("CRANK_SIM_MAX_MEMORY_MB", raising=False)
+    monkeypatch.setattr(core, "STREAM_ABOVE_BYTES", 1 << 20)  # every run is "large"
+    assert main(["simulate", "--duration", "0.5", "--out", "a.npz", "--json", "--quiet"]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["streamed"] is True
+    assert [x.name for x in tmp_path.iterdir()] == ["a.npz"]
