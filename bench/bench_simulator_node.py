@@ -393,90 +393,162 @@ def bench(seconds: float, domain: int) -> int:
     return 0
 
 
-# --- the JointState monitor stream's cost (issue 10) ------------------------------------
-MONITOR_LISTENER = """
+# --- side by side: publishing path and monitor on/off (issues 10 and 13) ----------------
+CONSUMER = """
 import sys, time, rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 rclpy.init(domain_id=int(sys.argv[1]))
-node = rclpy.create_node("monitor_listener")
+node = rclpy.create_node("bench_consumer")
 count = [0]
-node.create_subscription(JointState, "/crank/joint_states",
-                         lambda m: count.__setitem__(0, count[0] + 1),
-                         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+def on(m):
+    count[0] += 1
+for topic in sys.argv[3].split(","):
+    node.create_subscription(Float64MultiArray, topic, on, qos)
+node.create_subscription(JointState, "/crank/joint_states", on, qos)
 end = time.monotonic() + float(sys.argv[2])
 while time.monotonic() < end:
     rclpy.spin_once(node, timeout_sec=0.05)
 print(count[0], flush=True)
 """
 
+#: (label, environment, parameter overrides) of the variants compared side by side.
+VARIANTS = (
+    ("messages, monitor 1 kHz", {"CRANK_SIM_PUBLISH": "messages"}, {"monitor_rate": 1000.0}),
+    ("bytes,    monitor 1 kHz", {"CRANK_SIM_PUBLISH": "bytes"}, {"monitor_rate": 1000.0}),
+    ("messages, monitor off", {"CRANK_SIM_PUBLISH": "messages"}, {"monitor_rate": 0.0}),
+    ("bytes,    monitor off", {"CRANK_SIM_PUBLISH": "bytes"}, {"monitor_rate": 0.0}),
+)
 
-def bench_monitor(seconds: float, domain: int, rates=(0.0, 1000.0), rounds: int = 2) -> None:
-    """Node CPU with monitor_rate 0 and 1000 side by side (alternating, same process).
 
-    Each run: a fresh SimulatorNode with that ``monitor_rate`` on the node's executor,
-    a JointState subscriber in another process, ``seconds`` of window after 1 s of
-    settling; process CPU / wall, and the thread CPU spent in MonitorPublisher.publish.
-    """
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+def _run_variant(domain: int, seconds: float, env: dict, overrides: dict) -> dict:
+    """One fresh SimulatorNode (the node's executor) with a consumer of every stream."""
     import rclpy
     from rclpy.context import Context
     from rclpy.parameter import Parameter
 
+    from crank_sim import streams
     from crank_sim.nodes.executors import make_executor
     from crank_sim.nodes.simulator_node import SimulatorNode
 
-    results: dict[float, list[tuple[float, float, int]]] = {r: [] for r in rates}
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=domain)
+        node = SimulatorNode(context=ctx, parameter_overrides=[
+            Parameter(k, value=v) for k, v in overrides.items()])
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    acc = {"advance": 0.0, "publish": 0.0, "monitor": 0.0}
+
+    def timed(key, fn):
+        def wrapper(*a, **kw):
+            c0 = time.thread_time()
+            try:
+                return fn(*a, **kw)
+            finally:
+                acc[key] += time.thread_time() - c0
+        return wrapper
+
+    node.sim.advance = timed("advance", node.sim.advance)
+    node._publish_block = timed("publish", node._publish_block)
+    if node.monitor is not None:
+        node.monitor.publish = timed("monitor", node.monitor.publish)
+    ex = make_executor(context=ctx, kind=node.executor_kind)
+    ex.add_node(node)
+    topics = [streams.resolve(t) for t in (streams.TOPIC_ANGULAR, streams.TOPIC_TRANSVERSE,
+                                           *streams.BENCH_COLUMNS)]
+    consumer = subprocess.Popen([sys.executable, "-c", CONSUMER, str(domain), str(seconds + 4.0),
+                                 ",".join(topics)], stdout=subprocess.PIPE, text=True)
+    try:
+        spin_until(ex, time.monotonic() + 3.0)  # discovery and settling
+        for k in acc:
+            acc[k] = 0.0
+        misses0, blocks0 = node.pacer.deadline_misses, node.published_blocks
+        w0, c0 = time.monotonic(), time.process_time()
+        spin_until(ex, w0 + seconds)
+        wall = time.monotonic() - w0
+        cpu = (time.process_time() - c0) / wall
+        out = {"cpu": cpu, **{k: v / wall for k, v in acc.items()},
+               "misses": node.pacer.deadline_misses - misses0,
+               "blocks": node.published_blocks - blocks0}
+        consumer.communicate(timeout=30)
+    finally:
+        if consumer.poll() is None:
+            consumer.kill()
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    return out
+
+
+def _idle_cpu(domain: int, seconds: float, period: float) -> float:
+    """A bare rclpy node with one no-op timer at the block period on the node's executor."""
+    import rclpy
+    from rclpy.context import Context
+
+    from crank_sim.nodes.executors import make_executor
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("bench_idle", context=ctx)
+    node.create_timer(period, lambda: None)
+    ex = make_executor(context=ctx)
+    ex.add_node(node)
+    try:
+        spin_until(ex, time.monotonic() + 0.5)
+        w0, c0 = time.monotonic(), time.process_time()
+        spin_until(ex, w0 + seconds)
+        return (time.process_time() - c0) / (time.monotonic() - w0)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def bench_variants(seconds: float, domain: int, rounds: int = 2, variants=VARIANTS) -> None:
+    """Node CPU of each variant side by side (alternating rounds, one process), per-block split.
+
+    Every run: a fresh SimulatorNode (defaults plus the variant's overrides and environment)
+    on the node's executor, a consumer in another process subscribed (reliable) to every
+    block stream and joint_states, 3 s of settling, then ``seconds`` of window. CPU is
+    process CPU time / wall (all threads); advance, block publishing (the whole
+    ``_publish_block``) and the part of it in ``monitor.publish`` are thread CPU time.
+    """
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    results: dict[str, list[dict]] = {label: [] for label, _, _ in variants}
+    idle: list[float] = []
     load0 = os.getloadavg()
     for _ in range(rounds):
-        for rate in rates:
-            ctx = Context()
-            rclpy.init(context=ctx, domain_id=domain)
-            node = SimulatorNode(context=ctx, parameter_overrides=[
-                Parameter("monitor_rate", value=rate)])
-            mon_cpu = [0.0]
-            if node.monitor is not None:
-                publish = node.monitor.publish
-
-                def timed(*a, _p=publish, _acc=mon_cpu):
-                    c0 = time.thread_time()
-                    n = _p(*a)
-                    _acc[0] += time.thread_time() - c0
-                    return n
-
-                node.monitor.publish = timed
-            ex = make_executor(context=ctx)
-            ex.add_node(node)
-            listener = subprocess.Popen([sys.executable, "-c", MONITOR_LISTENER, str(domain),
-                                         str(seconds + 4.0)], stdout=subprocess.PIPE, text=True)
-            spin_until(ex, time.monotonic() + 3.0)  # discovery and settling
-            mon_cpu[0] = 0.0
-            w0, c0 = time.monotonic(), time.process_time()
-            sent0 = node.monitor.published if node.monitor else 0
-            spin_until(ex, w0 + seconds)
-            wall = time.monotonic() - w0
-            cpu = (time.process_time() - c0) / wall
-            sent = (node.monitor.published if node.monitor else 0) - sent0
-            results[rate].append((cpu, mon_cpu[0] / wall, sent))
-            received = listener.communicate(timeout=30)[0].strip()
-            node.destroy_node()
-            rclpy.try_shutdown(context=ctx)
+        for label, env, overrides in variants:
+            results[label].append(_run_variant(domain, seconds, env, overrides))
+        idle.append(_idle_cpu(domain, min(seconds, 3.0), 0.01))
     load1 = os.getloadavg()
-    print(f"\nJointState monitor stream cost (monitor_rate side by side, {rounds} alternating "
-          f"rounds of {seconds:g} s, a JointState subscriber in another process; load "
-          f"{load0[0]:.2f} -> {load1[0]:.2f}):")
-    print(f"  {'monitor_rate':>12}  {'node CPU':>9}  {'in monitor.publish':>18}  msgs/s sent")
-    for rate, rows in results.items():
-        cpu = np.mean([r[0] for r in rows])
-        mon = np.mean([r[1] for r in rows])
-        sent = np.mean([r[2] for r in rows]) / seconds
-        print(f"  {rate:>10g} Hz  {cpu:9.2%}  {mon:18.2%}  {sent:9.0f}"
-              f"   (runs: {', '.join(f'{r[0]:.2%}' for r in rows)})")
-    base = np.mean([r[0] for r in results[rates[0]]])
-    for rate in rates[1:]:
-        extra = np.mean([r[0] for r in results[rate]]) - base
-        print(f"  monitor_rate {rate:g} Hz costs {extra:+.2%} of one core over monitor_rate "
-              f"{rates[0]:g} (last listener count: {received})")
+    floor = float(np.mean(idle))
+    print(f"\nside by side ({rounds} alternating rounds of {seconds:g} s per variant, a consumer "
+          f"of every stream in another process; load average {load0[0]:.2f} {load0[1]:.2f} "
+          f"{load0[2]:.2f} -> {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}; % of one core, "
+          "process CPU time):")
+    print(f"  {'variant':<28}{'node':>8}{'advance':>9}{'publish':>9}{'monitor':>9}{'rest':>8}"
+          f"{'- idle':>8}{'misses':>8}   runs")
+    for label, rows in results.items():
+        m = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+        runs = ", ".join(f"{r['cpu']:.2%}" for r in rows)
+        print(f"  {label:<28}{m['cpu']:8.2%}{m['advance']:9.2%}{m['publish']:9.2%}"
+              f"{m['monitor']:9.2%}{m['cpu'] - m['advance'] - m['publish']:8.2%}"
+              f"{m['cpu'] - floor:8.2%}{sum(r['misses'] for r in rows):>8d}   "
+              f"{runs}")
+    print(f"  idle rclpy node, one 100 Hz no-op timer, same executor: {floor:.2%} "
+          f"(runs: {', '.join(f'{x:.2%}' for x in idle)})")
+    print("  publish includes monitor (the JointState stream inside the block path); rest = "
+          "executor, timer, status, diagnostics, DDS threads; '- idle' = node minus the idle node")
 
 
 def main() -> int:
@@ -484,8 +556,9 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="5 s window instead of 15 s")
     ap.add_argument("--seconds", type=float, default=None, help="measurement window, s")
     ap.add_argument("--domain", type=int, default=None, help="ROS domain id (default: a free one)")
-    ap.add_argument("--no-monitor", action="store_true",
-                    help="skip the monitor_rate 0 vs 1000 comparison")
+    ap.add_argument("--no-compare", "--no-monitor", action="store_true",
+                    help="skip the side-by-side variants (publishing path, monitor on/off)")
+    ap.add_argument("--rounds", type=int, default=2, help="rounds of the side-by-side variants")
     ap.add_argument("--helper", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--sleeper", nargs=2, type=float, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -497,8 +570,8 @@ def main() -> int:
     seconds = args.seconds if args.seconds else (5.0 if args.quick else 15.0)
     domain = reserve_domain_id() if args.domain is None else args.domain
     rc = bench(seconds, domain)
-    if not args.no_monitor:
-        bench_monitor(min(seconds, 8.0), domain)
+    if not args.no_compare:
+        bench_variants(min(seconds, 8.0), domain, args.rounds)
     return rc
 
 

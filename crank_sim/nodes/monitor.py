@@ -14,7 +14,9 @@ output sample:
   ``effort`` = generalised load Q (N, N m), all filtered alike.
 
 The filter is zero-phase (value *at* the stamp), so messages leave the node
-``delay`` input samples (9 ms at the defaults) after their stamp.
+``delay`` input samples (9 ms at the defaults) after their stamp. Messages go
+out pre-serialised (:mod:`crank_sim.nodes.wire`: the CDR image with the names
+is built once, stamps and values are refilled), the same content as messages.
 """
 
 from __future__ import annotations
@@ -26,9 +28,12 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from crank_sim import streams
+from crank_sim.nodes.wire import JointStateEncoder, serialized_publishing
 from crank_sim.realtime import NS
 from crank_sim.signal.decimate import Decimator
 from crank_sim.simulation import Block
+
+_INT32 = 2**31  # header.stamp.sec is int32
 
 #: Reliable (REP 2003, like the blocks) with 1 s of history at the default 1 kHz.
 MONITOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
@@ -58,6 +63,8 @@ class MonitorPublisher:
         self.published = 0
         self._names: list[str] = []
         self._msg = JointState()  # reused: publish() serialises, so refilling it is safe
+        self._serialized = serialized_publishing()
+        self._encoder: JointStateEncoder | None = None
         self.pub = node.create_publisher(JointState, streams.TOPIC_JOINT_STATES, MONITOR_QOS)
 
     def _stamp_ns(self, index: int, epoch_ns: int) -> int:
@@ -67,19 +74,28 @@ class MonitorPublisher:
 
     def publish(self, block: Block, dofs: tuple[str, ...] | list[str], epoch_ns: int) -> int:
         """Feed one block; publish the monitor samples it completes; return how many."""
-        n = len(dofs)
         x = np.hstack([block.q, block.qd, block.Q])
-        msg, stamp = self._msg, self._msg.header.stamp
         if list(dofs) != self._names:  # a model with other coordinates: a new stream
             self._names = list(dofs)
-            msg.name = self._names
+            self._msg.name = self._names
+            self._encoder = JointStateEncoder(tuple(dofs)) if self._serialized else None
             self.decimator.reset()
         indices, y = self.decimator.process(block.first_index, x)
-        # plain lists and one reused message: ~3 us per sample instead of ~10
-        for index, row in zip(indices.tolist(), y.tolist(), strict=True):
-            ns = self._stamp_ns(index, epoch_ns)
+        stamps = [self._stamp_ns(index, epoch_ns) for index in indices.tolist()]
+        fits = bool(stamps) and 0 <= stamps[0] and stamps[-1] // NS < _INT32  # stamp.sec: int32
+        if fits and self._encoder is not None and self._encoder.ok:
+            for frame in self._encoder.encode([ns // NS for ns in stamps],
+                                              [ns % NS for ns in stamps], y):
+                self.pub.publish(frame)
+        else:
+            self._publish_messages(stamps, y, len(dofs))
+        self.published += len(indices)
+        return len(indices)
+
+    def _publish_messages(self, stamps: list[int], y: np.ndarray, n: int) -> None:
+        """The message path: plain lists and one reused message (~3 us per sample, not ~10)."""
+        msg, stamp = self._msg, self._msg.header.stamp
+        for ns, row in zip(stamps, y.tolist(), strict=True):
             msg.position, msg.velocity, msg.effort = row[:n], row[n:2 * n], row[2 * n:]
             stamp.sec, stamp.nanosec = ns // NS, ns % NS
             self.pub.publish(msg)
-        self.published += len(indices)
-        return len(indices)

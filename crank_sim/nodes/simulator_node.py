@@ -48,6 +48,7 @@ from crank_sim.nodes.messages import COMMAND_QOS, LATCHED_QOS, STREAM_QOS, block
 from crank_sim.nodes.monitor import MonitorPublisher
 from crank_sim.nodes.params import coerce_types, declare_spec, warn_unknown_overrides
 from crank_sim.nodes.udp_output import UdpOutput
+from crank_sim.nodes.wire import block_encoder, serialized_publishing
 from crank_sim.parameters import PARAMETERS, SPECS, ParameterError, Parameters
 from crank_sim.profiles import PROFILES
 from crank_sim.realtime import NS, SamplePacer, stream_epoch_ns
@@ -107,6 +108,8 @@ class SimulatorNode(Node):
         self._compute_s: deque[float] = deque(maxlen=100)
         self._wall_start, self._sim_start = time.monotonic(), self.sim.time
         self._last_tick_wall = self._wall_start
+        self._serialized = serialized_publishing()
+        self._streams: tuple | None = None  # (dofs, [(publisher, columns, q columns)])
         self._recent: deque[Block] = deque(
             maxlen=max(1, int(RMS_WINDOW_S * self.fs / self.block_samples)))
         self._apply_profile()
@@ -286,27 +289,43 @@ class SimulatorNode(Node):
             self._publish_block(block)
 
     def _publish_block(self, block: Block) -> None:
-        t = block.t[:, None]
         dofs = self.sim.model.dofs
-        for pub, cols in ((self.pub_angular, streams.angular_columns(dofs)),
-                          (self.pub_transverse, streams.transverse_columns())):
-            idx = [dofs.index(c) for c in cols[1:]]
-            pub.publish(block_to_msg(cols, np.hstack([t, block.q[:, idx]])))
+        if self._streams is None or self._streams[0] != dofs:
+            self._streams = (dofs, [
+                (pub, cols, [dofs.index(c) for c in cols[1:]])
+                for pub, cols in ((self.pub_angular, streams.angular_columns(dofs)),
+                                  (self.pub_transverse, streams.transverse_columns()))])
+        t = block.t
+        for pub, cols, idx in self._streams[1]:
+            rows = np.empty((len(t), len(cols)))
+            rows[:, 0] = t
+            rows[:, 1:] = block.q[:, idx]
+            self._publish_rows(pub, cols, rows)
         edges = None
         for topic, sensor in self._sensors.items():
             rows = sensor.process(block)
             if len(rows):
-                self._sensor_pubs[topic].publish(block_to_msg(streams.SENSOR_COLUMNS[topic], rows))
+                self._publish_rows(self._sensor_pubs[topic], streams.SENSOR_COLUMNS[topic], rows)
             if topic == streams.TOPIC_WHEEL_EDGES:
                 edges = rows
         if self.params["bench_streams"]:
             for topic, rows in self.sim.bench_streams(block).items():
-                self._bench_pubs[topic].publish(block_to_msg(streams.BENCH_COLUMNS[topic], rows))
+                self._publish_rows(self._bench_pubs[topic], streams.BENCH_COLUMNS[topic], rows)
         if self.monitor is not None:
             self.monitor.publish(block, dofs, self.pacer.epoch_ns)
         self.udp.send(block, self.pacer.epoch_ns, edges)
         self.published_blocks += 1
         self._recent.append(block)
+
+    def _publish_rows(self, pub: Any, columns: tuple[str, ...], rows: np.ndarray) -> None:
+        """Publish an N x C block: pre-serialised bytes (:mod:`crank_sim.nodes.wire`) where
+        the encoder passed its self-check, else a message; the same content either way."""
+        if self._serialized:
+            encoder = block_encoder(tuple(columns), len(rows))
+            if encoder.ok:
+                pub.publish(encoder.encode(rows))
+                return
+        pub.publish(block_to_msg(columns, rows))
 
     def _make_monitor(self) -> MonitorPublisher | None:
         """The JointState monitor stream (None when ``monitor_rate`` is 0)."""
