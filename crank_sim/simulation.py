@@ -306,20 +306,19 @@ class Simulator:
     def loads(self, kin: _Kinematics) -> np.ndarray:
         """Generalised load Q (N, ndof) for given crank kinematics (N and N m)."""
         p = self.params
+        if kernels.compiled() is not None:  # mean brake torque, wind-up, feed-forward inside
+            Q = kernels.generalised_loads(self.excitation, kin.theta, kin.omega, kin.omega_dot,
+                                          kin.load, self._mr, self._idx, self._unbalance,
+                                          self._bench)
+            if self._P is not None:
+                r = self.model.rigid
+                Q -= np.outer(Q @ r, self._mr) / (r @ self._mr)
+            return Q
         brake = None
         theta = kin.theta
         if self._bench is not None:  # the engine's mean angle: the set point + static wind-up
             brake = self.excitation.mean_brake_torque(kin.omega / RPM, kin.load)
             theta = theta + brake * self._bench[0]
-        if kernels.compiled() is not None:
-            Q = kernels.generalised_loads(self.excitation, theta, kin.omega, kin.omega_dot,
-                                          kin.load, self._mr, self._idx, self._unbalance)
-            if brake is not None and self._bench[1] is not None:
-                Q[:, self._bench[1]] -= brake
-            if self._P is not None:
-                r = self.model.rigid
-                Q -= np.outer(Q @ r, self._mr) / (r @ self._mr)
-            return Q
         pins = self.excitation.pin_forces(theta, kin.omega, kin.omega_dot, kin.load)
         n1, n2, t1, t2, phil = self._idx
         Q = -np.outer(kin.omega_dot, self._mr)

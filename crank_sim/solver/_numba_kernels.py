@@ -8,7 +8,56 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-_JIT = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
+#: ``contract`` only (fused multiply-add): results change at rounding, NaN/inf semantics kept.
+_JIT = {"cache": True, "nogil": True, "fastmath": {"contract"}, "error_model": "numpy"}
+
+
+#: Steps per chunk of the modal FIR and recursion: the chunk's phase rows (2 x 2 nm x 130)
+#: and modal inputs (2 nm x 128) stay in the L1/L2 cache.
+CHUNK = 128
+
+
+@njit(**_JIT)
+def _phases(u, r0, n, s, nodes, ut):
+    """Grid rows of one chunk, mode-major by phase: ``ut[ph, c, i] = u[r0 + i s + ph, c]``."""
+    rows = u.shape[0]
+    for ph in range(s):
+        count = min(n + (nodes - 1 - ph) // s, (rows - r0 - ph + s - 1) // s)
+        for c in range(u.shape[1]):
+            dst = ut[ph, c]
+            for i in range(count):
+                dst[i] = u[r0 + ph + i * s, c]
+
+
+@njit(**_JIT)
+def _fir(ut, s, n, gr, gi, m, nm, wr, wi):
+    """Add the hold's FIR of mode m over one chunk to ``wr``, ``wi`` (n,), two taps a pass.
+
+    Tap j of step k reads grid row ``k s + j``: phase ``j % s``, offset ``j // s`` in ``ut``,
+    so each pass is a loop over contiguous steps (vectorised).
+    """
+    nodes = gr.shape[0]
+    j = 0
+    while j + 1 < nodes:
+        o1 = j // s
+        o2 = (j + 1) // s
+        ar = ut[j - o1 * s, m, o1:o1 + n]
+        ai = ut[j - o1 * s, nm + m, o1:o1 + n]
+        br = ut[j + 1 - o2 * s, m, o2:o2 + n]
+        bi = ut[j + 1 - o2 * s, nm + m, o2:o2 + n]
+        c1, c2, c3, c4 = gr[j, m], gi[j, m], gr[j + 1, m], gi[j + 1, m]
+        for k in range(n):
+            wr[k] = wr[k] + c1 * ar[k] - c2 * ai[k] + c3 * br[k] - c4 * bi[k]
+            wi[k] = wi[k] + c1 * ai[k] + c2 * ar[k] + c3 * bi[k] + c4 * br[k]
+        j += 2
+    if j < nodes:
+        o1 = j // s
+        ar = ut[j - o1 * s, m, o1:o1 + n]
+        ai = ut[j - o1 * s, nm + m, o1:o1 + n]
+        c1, c2 = gr[j, m], gi[j, m]
+        for k in range(n):
+            wr[k] = wr[k] + c1 * ar[k] - c2 * ai[k]
+            wi[k] = wi[k] + c1 * ai[k] + c2 * ar[k]
 
 
 @njit(**_JIT)
@@ -19,102 +68,121 @@ def modal_step(loads, s, nsteps, pp, gr, gi, polr, poli, z0r, z0i, dr, di, outm,
     imaginary parts of (V^-1 B)^T side by side; gr, gi (nodes, nm): hold taps; polr, poli
     (nm,): poles exp(lambda h); z0r, z0i (nm,): modal state before the block; dr, di
     (nsteps or 0, nm): modal step-load increments; outm (2 nm, 2n): Re/Im -> state.
-    The projection and the output are two matrix products (BLAS), the hold's FIR and the
-    pole recursion one loop over the steps.
+    The projection and the output are two matrix products (BLAS); in between, chunk by
+    chunk of :data:`CHUNK` steps, the hold's FIR per mode (vectorised over the steps) and
+    the pole recursion ``z <- pole z + w`` (all modes per step).
     """
     nm = polr.shape[0]
     nodes = gr.shape[0]
     u = np.dot(loads, pp)  # (rows, 2 nm): modal load of every grid row, Re | Im
     z = np.empty((nsteps, 2 * nm))
+    ut = np.empty((s, 2 * nm, CHUNK + (nodes - 1) // s + 1))
+    w = np.empty((2 * nm, CHUNK))
     zr = z0r.copy()
     zi = z0i.copy()
     has_direct = dr.shape[0] > 0
-    for k in range(nsteps):
-        base = k * s
+    for k0 in range(0, nsteps, CHUNK):
+        n = min(CHUNK, nsteps - k0)
+        _phases(u, k0 * s, n, s, nodes, ut)
         for m in range(nm):
-            wr = 0.0
-            wi = 0.0
-            if has_direct:
-                wr = dr[k, m]
-                wi = di[k, m]
-            for j in range(nodes):
-                a = u[base + j, m]
-                b = u[base + j, nm + m]
-                wr += gr[j, m] * a - gi[j, m] * b
-                wi += gr[j, m] * b + gi[j, m] * a
-            a = zr[m]
-            b = zi[m]
-            zr[m] = polr[m] * a - poli[m] * b + wr
-            zi[m] = polr[m] * b + poli[m] * a + wi
-            z[k, m] = zr[m]
-            z[k, nm + m] = zi[m]
+            wr = w[m]
+            wi = w[nm + m]
+            for k in range(n):
+                wr[k] = dr[k0 + k, m] if has_direct else 0.0
+                wi[k] = di[k0 + k, m] if has_direct else 0.0
+            _fir(ut, s, n, gr, gi, m, nm, wr, wi)
+        for k in range(n):
+            for m in range(nm):
+                a = zr[m]
+                b = zi[m]
+                zr[m] = polr[m] * a - poli[m] * b + w[m, k]
+                zi[m] = polr[m] * b + poli[m] * a + w[nm + m, k]
+                z[k0 + k, m] = zr[m]
+                z[k0 + k, nm + m] = zi[m]
     out[:, :] = np.dot(z, outm)
 
 
 @njit(**_JIT)
 def generalised_loads(theta, omega, omega_dot, load, coef, inv_h, offsets, scale, same_pin,
-                      engine, boost, fmep, mr, idx, out):
+                      engine, boost, fmep, bench, ff, mr, idx, out):
     """Generalised load Q (N, ndof) into ``out``: engine map, pressure table, slider crank.
 
+    coef (segments, 12): spline coefficients of the unit traces per segment;
     engine = (lam, R, area, p_cc, m_osc, p_int0, p_wot, p_boost_full, p_exh0, dp_exh,
     q_full, unbalance, displacement); boost = (onset, full, fade_rpm, fade) rpm;
     fmep = (f0, f1, f2) Pa; idx = (u_n1, u_n2, u_t1, u_t2, phi_L); mr = M r (ndof,).
+    bench = (tA, tB, tC, tcc, wind-up rad/(N m)) or empty: the mean brake torque T_b
+    (:meth:`EngineExcitation.mean_brake_torque`) shifts the angle by ``T_b wind-up``, and
+    coordinate ``ff`` (>= 0) gets the dyno's feed-forward ``-T_b``. The engine map is
+    evaluated once per distinct (omega, load): once per block at constant speed.
     """
     lam, big_r, area, p_cc, m_osc = engine[0], engine[1], engine[2], engine[3], engine[4]
     p_int0, p_wot, p_full, p_exh0, dp_exh = engine[5], engine[6], engine[7], engine[8], engine[9]
     q_full, unbalance, displacement = engine[10], engine[11], engine[12]
     onset, full, fade_rpm, fade = boost[0], boost[1], boost[2], boost[3]
-    mask = coef.shape[1] - 1
+    mask = coef.shape[0] - 1
     ndof = mr.shape[0]
-    four_pi = 4.0 * np.pi
     n1, n2, t1, t2, phil = idx[0], idx[1], idx[2], idx[3], idx[4]
-    tang = np.empty(2)
-    rad = np.empty(2)
+    has_bench = bench.shape[0] > 0
+    prev_om = prev_ld = np.nan
+    p_int = heat = p_exh = friction = centrifugal = brake = 0.0
+    tang0 = tang1 = rad0 = rad1 = tg = rd = ddx = 0.0
     for k in range(theta.shape[0]):
         th, om, omd, ld = theta[k], omega[k], omega_dot[k], load[k]
-        # engine map (EngineExcitation.operating_point, boost_ratio)
-        rpm = om * (30.0 / np.pi)
-        x = min(max((rpm - onset) / (full - onset), 0.0), 1.0)
-        rise = x * x * (3.0 - 2.0 * x)
-        ratio = rise * min(max(1.0 - fade * max(rpm - fade_rpm, 0.0) / 1e3, 0.0), 1.0)
-        rel = (p_wot + (p_full - p_wot) * ratio) / p_full
-        p_int = p_int0 + ld * (rel * p_full - p_int0)
-        heat = ld * q_full * rel
-        p_exh = p_exh0 + ld * dp_exh * rel
+        if om != prev_om or ld != prev_ld:  # EngineExcitation.operating_point, boost_ratio
+            prev_om, prev_ld = om, ld
+            rpm = om * (30.0 / np.pi)
+            x = min(max((rpm - onset) / (full - onset), 0.0), 1.0)
+            rise = x * x * (3.0 - 2.0 * x)
+            ratio = rise * min(max(1.0 - fade * max(rpm - fade_rpm, 0.0) / 1e3, 0.0), 1.0)
+            rel = (p_wot + (p_full - p_wot) * ratio) / p_full
+            p_int = p_int0 + ld * (rel * p_full - p_int0)
+            heat = ld * q_full * rel
+            p_exh = p_exh0 + ld * dp_exh * rel
+            kk = rpm / 1e3
+            friction = (fmep[0] + fmep[1] * kk + fmep[2] * kk * kk) * (displacement
+                                                                      / (4.0 * np.pi))
+            centrifugal = unbalance * om ** 2
+            if has_bench:
+                brake = p_int * bench[0] + heat * bench[1] + p_exh * bench[2] - bench[3] - friction
+        if has_bench:
+            th = th + brake * bench[4]
         for cyl in range(2):
             pin = th - offsets[cyl]
             u = pin * inv_h
             uf = np.floor(u)
             u -= uf
-            i = np.int64(uf) & mask
+            c = coef[np.int64(uf) & mask]
             wb = heat * scale[cyl]
-            k3 = p_int * coef[0, i] + wb * coef[4, i] + p_exh * coef[8, i]
-            k2 = p_int * coef[1, i] + wb * coef[5, i] + p_exh * coef[9, i]
-            k1 = p_int * coef[2, i] + wb * coef[6, i] + p_exh * coef[10, i]
-            k0 = p_int * coef[3, i] + wb * coef[7, i] + p_exh * coef[11, i]
+            k3 = p_int * c[0] + wb * c[4] + p_exh * c[8]
+            k2 = p_int * c[1] + wb * c[5] + p_exh * c[9]
+            k1 = p_int * c[2] + wb * c[6] + p_exh * c[10]
+            k0 = p_int * c[3] + wb * c[7] + p_exh * c[11]
             p = ((k3 * u + k2) * u + k1) * u + k0
             if cyl == 0 or not same_pin:  # both pins at theta for the 360 deg twin
                 ang = th if same_pin else pin
                 sn, cs = np.sin(ang), np.cos(ang)
                 sb = lam * sn
-                cb = np.sqrt(1.0 - sb * sb)
-                tg = sn + cs * sb / cb
-                rd = cs - sn * sb / cb
-                ddx = cs + lam * (cs * cs - sn * sn + sb * sb * sn * sn) / (cb * cb * cb)
+                icb = 1.0 / np.sqrt(1.0 - sb * sb)
+                tg = sn + cs * sb * icb
+                rd = cs - sn * sb * icb
+                ddx = cs + lam * (cs * cs - sn * sn + sb * sb * sn * sn) * (icb * icb * icb)
             acc = big_r * (ddx * (om * om) + tg * omd)
             force = (p - p_cc) * area - m_osc * acc
-            tang[cyl] = force * tg
-            rad[cyl] = -force * rd
+            if cyl == 0:
+                tang0, rad0 = force * tg, -force * rd
+            else:
+                tang1, rad1 = force * tg, -force * rd
+        row = out[k]
         for d in range(ndof):
-            out[k, d] = -(omd * mr[d])
-        centrifugal = unbalance * om ** 2
-        kk = om / (2.0 * np.pi / 60.0) / 1e3
-        friction = (fmep[0] + fmep[1] * kk + fmep[2] * kk * kk) * (displacement / four_pi)
-        out[k, n1] += rad[0] + centrifugal
-        out[k, n2] += rad[1] + centrifugal
-        out[k, t1] += tang[0]
-        out[k, t2] += tang[1]
-        out[k, phil] += big_r * (tang[0] + tang[1]) - friction
+            row[d] = -(omd * mr[d])
+        row[n1] += rad0 + centrifugal
+        row[n2] += rad1 + centrifugal
+        row[t1] += tang0
+        row[t2] += tang1
+        row[phil] += big_r * (tang0 + tang1) - friction
+        if ff >= 0:
+            row[ff] -= brake
 
 
 def warm_up() -> None:
@@ -130,9 +198,10 @@ def warm_up() -> None:
     add_free_response(z, z, z, z, np.zeros((2 * nm, 2 * n)), out, 0.0)
     one = np.ones(2)
     q = np.empty((2, 5))
-    generalised_loads(one, one, one, one, np.zeros((12, 4)), f(1.0), np.zeros(2), one, True,
-                      np.ones(13), np.array([0.0, 1.0, 2.0, 0.0]), np.zeros(3), np.zeros(5),
-                      np.arange(5, dtype=np.int64), q)
+    for bench, ff in ((np.zeros(0), -1), (np.zeros(5), 4)):
+        generalised_loads(one, one, one, one, np.zeros((4, 12)), f(1.0), np.zeros(2), one,
+                          True, np.ones(13), np.array([0.0, 1.0, 2.0, 0.0]), np.zeros(3),
+                          bench, ff, np.zeros(5), np.arange(5, dtype=np.int64), q)
 
 
 @njit(**_JIT)

@@ -142,7 +142,8 @@ def modal_step(integ, loads: np.ndarray, nsteps: int, direct: np.ndarray | None
 
 def generalised_loads(exc, theta: np.ndarray, omega: np.ndarray, omega_dot: np.ndarray,
                       load: np.ndarray, mr: np.ndarray, idx: tuple[int, ...],
-                      unbalance: float) -> np.ndarray:
+                      unbalance: float, bench: tuple[float, int | None] | None = None
+                      ) -> np.ndarray:
     """Generalised load Q (N, ndof), N and N m, compiled (:meth:`Simulator.loads` in numpy).
 
     Args:
@@ -152,15 +153,28 @@ def generalised_loads(exc, theta: np.ndarray, omega: np.ndarray, omega_dot: np.n
         mr: (ndof,) ``M r``, the inertia of the nominal rotation.
         idx: coordinates (u_n1, u_n2, u_t1, u_t2, phi_L).
         unbalance: net unbalance per crank, kg m.
+        bench: (static wind-up rad/(N m), feed-forward coordinate or None) of
+            :func:`crank_sim.simulation.bench_reference`, or None: the excitation at the
+            engine's mean angle ``theta + T_b wind-up`` and the dyno's feed-forward
+            ``-T_b`` (``T_b`` the mean brake torque at each sample's speed and load).
     """
     mod = compiled()
     arr = exc._kernel_arrays(unbalance)
+    if "coef_t" not in arr:  # per segment, the 12 coefficients contiguous
+        arr["coef_t"] = np.ascontiguousarray(arr["coef"].T)
+        exc.mean_brake_torque(1000.0, 0.0)  # computes the unit traces' mean torques
+        arr["trace"] = np.array(exc._trace_torques, dtype=float)
+    ff = -1
+    trace = np.zeros(0)
+    if bench is not None:
+        trace = np.append(arr["trace"], bench[0])
+        ff = -1 if bench[1] is None else int(bench[1])
     out = np.empty((len(theta), mr.shape[0]))
     c = np.ascontiguousarray
     mod.generalised_loads(c(theta, dtype=np.float64), c(omega, dtype=np.float64),
                           c(omega_dot, dtype=np.float64), c(load, dtype=np.float64),
-                          arr["coef"], arr["inv_h"], arr["offsets"], arr["scale"],
-                          arr["same_pin"], arr["engine"], arr["boost"], arr["fmep"],
+                          arr["coef_t"], arr["inv_h"], arr["offsets"], arr["scale"],
+                          arr["same_pin"], arr["engine"], arr["boost"], arr["fmep"], trace, ff,
                           c(mr, dtype=np.float64), np.asarray(idx, dtype=np.int64), out)
     return out
 
