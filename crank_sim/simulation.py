@@ -473,15 +473,19 @@ class Simulator:
         q, qd = state
         if self._P is not None:
             q, qd = q @ self._P.T, qd @ self._P.T
+        s, lb = self.integrator.substeps, self.integrator.lookback
+        m = self.model
+        if kernels.compiled() is not None:
+            return kernels.speed_residual(self._history, q, qd, kin.omega, self._omega_s, s, lb,
+                                          m.G, m.Kc)
         hq, hqd = self._history
         known_q, known_qd = np.vstack([hq, q]), np.vstack([hqd, qd])
-        s, lb = self.integrator.substeps, self.integrator.lookback
         pos = (np.arange(len(kin.omega)) - lb) / s + (len(hq) - 1)  # rows of known_*
         i = np.clip(np.floor(pos).astype(int) - 1, 0, len(known_q) - 4)
         x = pos - i
         w = np.stack([(x - 1) * (x - 2) * (x - 3) / -6.0, x * (x - 2) * (x - 3) / 2.0,
                       x * (x - 1) * (x - 3) / -2.0, x * (x - 1) * (x - 2) / 6.0], axis=1)
-        m, om, om_s = self.model, kin.omega[:, None], self._omega_s
+        om, om_s = kin.omega[:, None], self._omega_s
         out = np.zeros((len(pos), m.ndof))
         for mat, known, factor in ((m.G, known_qd, -(om - om_s)),
                                    (m.Kc, known_q, om * om - om_s * om_s)):

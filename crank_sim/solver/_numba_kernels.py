@@ -185,6 +185,56 @@ def generalised_loads(theta, omega, omega_dot, load, coef, inv_h, offsets, scale
             row[ff] -= brake
 
 
+@njit(**_JIT)
+def _interpolated(known, cols, rows, lb, s, h):
+    """4-point Lagrange interpolation of columns ``cols`` of ``known`` (samples) at the
+    grid rows' positions ``(r - lb) / s + h - 1``, clamped at both ends: (rows, len(cols))."""
+    y = np.zeros((rows, cols.shape[0]))
+    last = known.shape[0] - 4
+    sixth = 1.0 / 6.0
+    for r in range(rows):
+        pos = (r - lb) / s + (h - 1)
+        i = min(max(np.int64(np.floor(pos)) - 1, 0), last)
+        x = pos - i
+        x1, x2, x3 = x - 1.0, x - 2.0, x - 3.0
+        w0 = -(x1 * x2 * x3) * sixth
+        w1 = 0.5 * (x * x2 * x3)
+        w2 = -0.5 * (x * x1 * x3)
+        w3 = x * x1 * x2 * sixth
+        for a in range(cols.shape[0]):
+            c = cols[a]
+            y[r, a] = (w0 * known[i, c] + w1 * known[i + 1, c] + w2 * known[i + 2, c]
+                       + w3 * known[i + 3, c])
+    return y
+
+
+@njit(**_JIT)
+def speed_residual(known_q, known_qd, omega, omega_s, s, lb, h, g, gcols, kc, kcols, out):
+    """The frozen-speed residual ``-(Omega - Omega_s) G q' + (Omega^2 - Omega_s^2) Kc q``
+    on the load grid, into ``out`` (rows, ndof).
+
+    known_q, known_qd (H + N, ndof): the H samples before the segment, then its first
+    pass; omega (rows,) rad/s; grid row r sits at sample ``(r - lb) / s`` of the segment,
+    where q and q' come from 4-point Lagrange interpolation (clamped at both ends) of the
+    known samples; gcols, kcols: the nonzero columns of g, kc (ndof, ndof).
+    """
+    rows, ndof = out.shape
+    yd = _interpolated(known_qd, gcols, rows, lb, s, h)
+    y = _interpolated(known_q, kcols, rows, lb, s, h)
+    for r in range(rows):
+        om = omega[r]
+        f1 = -(om - omega_s)
+        f2 = om * om - omega_s * omega_s
+        for d in range(ndof):
+            acc = 0.0
+            for a in range(gcols.shape[0]):
+                acc += g[d, gcols[a]] * yd[r, a]
+            acc2 = 0.0
+            for a in range(kcols.shape[0]):
+                acc2 += kc[d, kcols[a]] * y[r, a]
+            out[r, d] = f1 * acc + f2 * acc2
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel on tiny inputs."""
     f = np.float64
@@ -196,6 +246,9 @@ def warm_up() -> None:
                np.zeros((nodes, nm)), z, z, z, z, np.zeros((0, nm)), np.zeros((0, nm)),
                np.zeros((2 * nm, 2 * n)), out)
     add_free_response(z, z, z, z, np.zeros((2 * nm, 2 * n)), out, 0.0)
+    m = np.zeros((5, n))
+    speed_residual(m, m, np.ones(3), 1.0, 2, 2, 3, np.zeros((n, n)), np.arange(1),
+                   np.zeros((n, n)), np.arange(0), np.empty((3, n)))
     one = np.ones(2)
     q = np.empty((2, 5))
     for bench, ff in ((np.zeros(0), -1), (np.zeros(5), 4)):
@@ -239,4 +292,4 @@ def add_free_response(polr, poli, z0r, z0i, outm, out, tol):
 
 
 #: The kernels (warm_up compiles each; their ``stats`` tell a compile from a cache load).
-KERNELS = (modal_step, generalised_loads, add_free_response)
+KERNELS = (modal_step, generalised_loads, add_free_response, speed_residual)

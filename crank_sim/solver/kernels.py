@@ -198,3 +198,28 @@ def add_free_response(integ, x0: np.ndarray, out: np.ndarray) -> None:
         b = min(a + 4096, out.shape[0])
         z = pole ** np.arange(a + 1, b + 1)[:, None] * z0
         out[a:b] += np.hstack([z.real, z.imag]) @ k["out"]
+
+
+def speed_residual(hist: tuple[np.ndarray, np.ndarray], q: np.ndarray, qd: np.ndarray,
+                   omega: np.ndarray, omega_s: float, substeps: int, lookback: int,
+                   G: np.ndarray, Kc: np.ndarray) -> np.ndarray:
+    """The frozen-speed residual on the load grid (rows, ndof), compiled
+    (:meth:`crank_sim.simulation.Simulator._speed_residual` in numpy).
+
+    Args:
+        hist: (H, ndof) q and q' of the samples before the segment (m, rad; m/s, rad/s).
+        q, qd: (N, ndof) the segment's first-pass samples.
+        omega: (rows,) nominal speed on the load grid, rad/s; omega_s: the segment's.
+        substeps, lookback: the integrator's grid points per sample and grid points
+            before the segment's first sample.
+        G, Kc: (ndof, ndof) gyroscopic and centrifugal-softening matrices.
+    """
+    c = np.ascontiguousarray
+    out = np.empty((len(omega), q.shape[1]))
+    cols = [np.flatnonzero(np.any(m, axis=0)) for m in (G, Kc)]
+    known = [np.vstack([hist[0], q]) if cols[1].size else hist[0],
+             np.vstack([hist[1], qd]) if cols[0].size else hist[1]]
+    compiled().speed_residual(known[0], known[1], c(omega, dtype=np.float64), float(omega_s),
+                              int(substeps), int(lookback), len(hist[0]), c(G), cols[0], c(Kc),
+                              cols[1], out)
+    return out
