@@ -12,9 +12,10 @@ from numba import njit
 _JIT = {"cache": True, "nogil": True, "fastmath": {"contract"}, "error_model": "numpy"}
 
 
-#: Steps per chunk of the modal FIR and recursion: the chunk's phase rows (2 x 2 nm x 130)
-#: and modal inputs (2 nm x 128) stay in the L1/L2 cache.
-CHUNK = 128
+#: Steps per chunk of the modal FIR and recursion (its phase rows, 2 x 2 nm x 130, and
+#: modal inputs, 2 nm x 128, stay in the L1 cache) and per chunk of the two matrix products
+#: (their rows stay in L2).
+CHUNK, BLAS_CHUNK = 128, 512
 
 
 @njit(**_JIT)
@@ -61,6 +62,41 @@ def _fir(ut, s, n, gr, gi, m, nm, wr, wi):
 
 
 @njit(**_JIT)
+def _rec(w, n, polr, poli, zr, zi, z):
+    """z[k, m] (Re), z[k, nm + m] (Im): the pole recursion over n steps of w, four modes at a
+    time in registers; zr, zi (nm,) the state, updated."""
+    nm = polr.shape[0]
+    m = 0
+    while m + 3 < nm:
+        p0r, p1r, p2r, p3r = polr[m], polr[m + 1], polr[m + 2], polr[m + 3]
+        p0i, p1i, p2i, p3i = poli[m], poli[m + 1], poli[m + 2], poli[m + 3]
+        a0, a1, a2, a3 = zr[m], zr[m + 1], zr[m + 2], zr[m + 3]
+        b0, b1, b2, b3 = zi[m], zi[m + 1], zi[m + 2], zi[m + 3]
+        w0r, w1r, w2r, w3r = w[m], w[m + 1], w[m + 2], w[m + 3]
+        w0i, w1i, w2i, w3i = w[nm + m], w[nm + m + 1], w[nm + m + 2], w[nm + m + 3]
+        for k in range(n):
+            a0, b0 = p0r * a0 - p0i * b0 + w0r[k], p0r * b0 + p0i * a0 + w0i[k]
+            a1, b1 = p1r * a1 - p1i * b1 + w1r[k], p1r * b1 + p1i * a1 + w1i[k]
+            a2, b2 = p2r * a2 - p2i * b2 + w2r[k], p2r * b2 + p2i * a2 + w2i[k]
+            a3, b3 = p3r * a3 - p3i * b3 + w3r[k], p3r * b3 + p3i * a3 + w3i[k]
+            row = z[k]
+            row[m], row[m + 1], row[m + 2], row[m + 3] = a0, a1, a2, a3
+            row[nm + m], row[nm + m + 1], row[nm + m + 2], row[nm + m + 3] = b0, b1, b2, b3
+        zr[m], zr[m + 1], zr[m + 2], zr[m + 3] = a0, a1, a2, a3
+        zi[m], zi[m + 1], zi[m + 2], zi[m + 3] = b0, b1, b2, b3
+        m += 4
+    while m < nm:
+        pr, pi, a, b = polr[m], poli[m], zr[m], zi[m]
+        wr, wi = w[m], w[nm + m]
+        for k in range(n):
+            a, b = pr * a - pi * b + wr[k], pr * b + pi * a + wi[k]
+            z[k, m] = a
+            z[k, nm + m] = b
+        zr[m], zi[m] = a, b
+        m += 1
+
+
+@njit(**_JIT)
 def modal_step(loads, s, nsteps, pp, gr, gi, polr, poli, z0r, z0i, dr, di, outm, out):
     """Modal block recursion, in place into ``out`` (nsteps, 2n).
 
@@ -68,38 +104,34 @@ def modal_step(loads, s, nsteps, pp, gr, gi, polr, poli, z0r, z0i, dr, di, outm,
     imaginary parts of (V^-1 B)^T side by side; gr, gi (nodes, nm): hold taps; polr, poli
     (nm,): poles exp(lambda h); z0r, z0i (nm,): modal state before the block; dr, di
     (nsteps or 0, nm): modal step-load increments; outm (2 nm, 2n): Re/Im -> state.
-    The projection and the output are two matrix products (BLAS); in between, chunk by
-    chunk of :data:`CHUNK` steps, the hold's FIR per mode (vectorised over the steps) and
-    the pole recursion ``z <- pole z + w`` (all modes per step).
+    Per :data:`BLAS_CHUNK` steps: the projection (a matrix product), then per
+    :data:`CHUNK` steps the hold's FIR per mode (vectorised over the steps) and the pole
+    recursion ``z <- pole z + w`` (four modes at a time), then the output product.
     """
     nm = polr.shape[0]
     nodes = gr.shape[0]
-    u = np.dot(loads, pp)  # (rows, 2 nm): modal load of every grid row, Re | Im
-    z = np.empty((nsteps, 2 * nm))
+    rows = loads.shape[0]
+    z = np.empty((BLAS_CHUNK, 2 * nm))
     ut = np.empty((s, 2 * nm, CHUNK + (nodes - 1) // s + 1))
     w = np.empty((2 * nm, CHUNK))
     zr = z0r.copy()
     zi = z0i.copy()
     has_direct = dr.shape[0] > 0
-    for k0 in range(0, nsteps, CHUNK):
-        n = min(CHUNK, nsteps - k0)
-        _phases(u, k0 * s, n, s, nodes, ut)
-        for m in range(nm):
-            wr = w[m]
-            wi = w[nm + m]
-            for k in range(n):
-                wr[k] = dr[k0 + k, m] if has_direct else 0.0
-                wi[k] = di[k0 + k, m] if has_direct else 0.0
-            _fir(ut, s, n, gr, gi, m, nm, wr, wi)
-        for k in range(n):
+    for b0 in range(0, nsteps, BLAS_CHUNK):
+        nb = min(BLAS_CHUNK, nsteps - b0)
+        u = np.dot(loads[b0 * s:min(b0 * s + (nb - 1) * s + nodes, rows)], pp)  # Re | Im
+        for k0 in range(0, nb, CHUNK):
+            n = min(CHUNK, nb - k0)
+            _phases(u, k0 * s, n, s, nodes, ut)
             for m in range(nm):
-                a = zr[m]
-                b = zi[m]
-                zr[m] = polr[m] * a - poli[m] * b + w[m, k]
-                zi[m] = polr[m] * b + poli[m] * a + w[nm + m, k]
-                z[k0 + k, m] = zr[m]
-                z[k0 + k, nm + m] = zi[m]
-    out[:, :] = np.dot(z, outm)
+                wr = w[m]
+                wi = w[nm + m]
+                for k in range(n):
+                    wr[k] = dr[b0 + k0 + k, m] if has_direct else 0.0
+                    wi[k] = di[b0 + k0 + k, m] if has_direct else 0.0
+                _fir(ut, s, n, gr, gi, m, nm, wr, wi)
+            _rec(w, n, polr, poli, zr, zi, z[k0:])
+        out[b0:b0 + nb] = np.dot(z[:nb], outm)
 
 
 @njit(**_JIT)
