@@ -343,17 +343,23 @@ class Simulator:
         ``(tau s after now, jump of Omega', kinematics at the jump)``.
         """
         p, last = self.params, self._past
-        tau = np.arange(1, count + 1) / self._grid_rate
         w0, target, rate = last.omega[-1], self.speed_command * RPM, p["max_speed_rate"] * RPM
-        omega, omega_dot, angle = _ramp(w0, target, rate, tau)
-        load, _, _ = _ramp(last.load[-1], self.load_command, p["max_load_rate"], tau)
-        theta = (last.theta[-1] + angle) % CYCLE
+        tau_last = count / self._grid_rate
+        if kernels.compiled() is not None:
+            theta, omega, omega_dot, load = kernels.kinematics(
+                last.theta[-1], w0, target, rate, last.load[-1], self.load_command,
+                p["max_load_rate"], self._grid_rate, count, CYCLE)
+        else:
+            tau = np.arange(1, count + 1) / self._grid_rate
+            omega, omega_dot, angle = _ramp(w0, target, rate, tau)
+            load, _, _ = _ramp(last.load[-1], self.load_command, p["max_load_rate"], tau)
+            theta = (last.theta[-1] + angle) % CYCLE
         t_end = abs(target - w0) / rate
         slope = float(np.sign(target - w0) * rate) if t_end > 0 else 0.0
         jumps = []
         if slope != last.omega_dot[-1]:
             jumps.append((0.0, slope - last.omega_dot[-1], last.slice(-1, None)))
-        if 0.0 < t_end <= tau[-1]:
+        if 0.0 < t_end <= tau_last:
             te = np.array([t_end])
             _, _, ang = _ramp(w0, target, rate, te)
             ld, _, _ = _ramp(last.load[-1], self.load_command, p["max_load_rate"], te)
@@ -517,8 +523,9 @@ class Simulator:
         q, qd = state
         if self._P is not None:
             q, qd = q @ self._P.T, qd @ self._P.T
-        hq, hqd = self._history
-        self._history = (np.vstack([hq, q])[-_HISTORY:], np.vstack([hqd, qd])[-_HISTORY:])
+        self._history = tuple(np.vstack([h, x])[-_HISTORY:] if len(x) < _HISTORY
+                              else x[-_HISTORY:].copy() for h, x in zip(self._history, (q, qd),
+                                                                       strict=True))
         own = slice(lb + s, lb + s * nsamples + 1, s)  # the samples
         first = self.index + 1
         self.index += nsamples

@@ -267,6 +267,52 @@ def speed_residual(known_q, known_qd, omega, omega_s, s, lb, h, g, gcols, kc, kc
             out[r, d] = f1 * acc + f2 * acc2
 
 
+@njit(**_JIT)
+def _ramp_at(x0, target, rate, tau):
+    """(value, derivative, integral) at tau >= 0 of the rate-limited ramp from x0 toward
+    target (:func:`crank_sim.simulation._ramp`)."""
+    delta = target - x0
+    if delta == 0.0:
+        return x0, 0.0, x0 * tau
+    t_end = abs(delta) / rate if rate > 0 else 0.0
+    slope = np.sign(delta) * rate
+    tc = min(tau, t_end)
+    return (x0 + slope * tc, slope if tau < t_end else 0.0,
+            x0 * tau + slope * (0.5 * tc * tc + tc * (tau - tc)))
+
+
+@njit(**_JIT)
+def _wrap(x, cycle):
+    """``x % cycle`` (> 0): ``x - j cycle``, j = floor(x / cycle), then one correction (a
+    multiple of ulp(cycle) below it: exact when the product-difference is fused, as fmod)."""
+    r = x - np.floor(x / cycle) * cycle
+    if r < 0.0:
+        r += cycle
+    elif r >= cycle:
+        r -= cycle
+    return r
+
+
+@njit(**_JIT)
+def kinematics(theta0, w0, target, rate, l0, load_target, load_rate, grid_rate, cycle, theta,
+               omega, omega_dot, load):
+    """Nominal kinematics at the next load-grid points ``tau = (i + 1) / grid_rate`` s,
+    into theta (rad, mod ``cycle``), omega (rad/s), omega_dot (rad/s^2) and load (N,):
+    speed and load ramp from w0, l0 toward their targets at their rate limits."""
+    if w0 == target and l0 == load_target:  # holding: the common case, vectorised
+        for i in range(theta.shape[0]):
+            theta[i] = _wrap(theta0 + w0 * ((i + 1) / grid_rate), cycle)
+            omega[i] = w0
+            omega_dot[i] = 0.0
+            load[i] = l0
+        return
+    for i in range(theta.shape[0]):
+        tau = (i + 1) / grid_rate
+        omega[i], omega_dot[i], angle = _ramp_at(w0, target, rate, tau)
+        theta[i] = _wrap(theta0 + angle, cycle)
+        load[i] = _ramp_at(l0, load_target, load_rate, tau)[0]
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel on tiny inputs."""
     f = np.float64
@@ -278,6 +324,7 @@ def warm_up() -> None:
                np.zeros((nodes, nm)), z, z, z, z, np.zeros((0, nm)), np.zeros((0, nm)),
                np.zeros((2 * nm, 2 * n)), out)
     add_free_response(z, z, z, z, np.zeros((2 * nm, 2 * n)), out, 0.0)
+    kinematics(0.0, 1.0, 2.0, 1.0, 0.0, 1.0, 1.0, 10.0, 4.0 * np.pi, *np.empty((4, 3)))
     m = np.zeros((5, n))
     speed_residual(m, m, np.ones(3), 1.0, 2, 2, 3, np.zeros((n, n)), np.arange(1),
                    np.zeros((n, n)), np.arange(0), np.empty((3, n)))
@@ -324,4 +371,4 @@ def add_free_response(polr, poli, z0r, z0i, outm, out, tol):
 
 
 #: The kernels (warm_up compiles each; their ``stats`` tell a compile from a cache load).
-KERNELS = (modal_step, generalised_loads, add_free_response, speed_residual)
+KERNELS = (modal_step, generalised_loads, add_free_response, speed_residual, kinematics)

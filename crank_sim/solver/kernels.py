@@ -223,3 +223,19 @@ def speed_residual(hist: tuple[np.ndarray, np.ndarray], q: np.ndarray, qd: np.nd
                               int(substeps), int(lookback), len(hist[0]), c(G), cols[0], c(Kc),
                               cols[1], out)
     return out
+
+
+def kinematics(theta0: float, w0: float, target: float, rate: float, l0: float,
+               load_target: float, load_rate: float, grid_rate: float, count: int,
+               cycle: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Nominal (theta rad, omega rad/s, omega' rad/s^2, load) at the next ``count`` load-grid
+    points (``grid_rate`` per s), each (count,), compiled (``Simulator._future`` in numpy).
+
+    Speed from w0 toward target at ``rate`` rad/s^2, load from l0 toward load_target at
+    ``load_rate`` per s; theta continues from theta0 by the speed's integral, mod ``cycle``.
+    """
+    out = np.empty((4, count))
+    compiled().kinematics(float(theta0), float(w0), float(target), float(rate), float(l0),
+                          float(load_target), float(load_rate), float(grid_rate), float(cycle),
+                          *out)
+    return out[0], out[1], out[2], out[3]
