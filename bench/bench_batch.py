@@ -10,12 +10,15 @@
   D  the same problem by ``solve_ivp`` DOP853 (rtol 1e-8) and ``lsim`` (from bench_integrator)
   E  the floor under end to end: a fresh interpreter, numpy and numba imports, a 1 ms
      run, and writing the run's bytes
+  F  per kernel, ns per sample on one 4096-sample block (default model, 20 kHz, 3000 rpm;
+     best of 7 x 20 calls), numpy vs numba: the modal recursion, the generalised loads (two
+     grid rows per sample), the kinematics and the speed-term residual of a ramp's Picard pass
 
 RTF = simulated s / wall s; medians of ``--repeats`` (default 3). Targets (issue 13, not
 timed tests): end to end >= 1000 with 2 cores and >= 500 with one; loop only >= 1500 with
 2 cores. The load average is printed: on a shared machine the figures move with it.
 
-Usage: python bench/bench_batch.py [--quick] [--repeats N]
+Usage: python bench/bench_batch.py [--quick] [--repeats N] [--sections ABCDEF]
 """
 
 from __future__ import annotations
@@ -202,21 +205,76 @@ def section_e(duration: float, repeats: int) -> None:
                   f"({nbytes / 1e6 / wall:.0f} MB/s, page cache)")
 
 
+def _best_ns(fn, per: int, reps: int = 20, rounds: int = 7) -> float:
+    """Best of ``rounds`` of ``reps`` calls, ns per item (per = items per call)."""
+    fn()
+    best = float("inf")
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / reps)
+    return best / per * 1e9
+
+
+def section_f() -> None:
+    from crank_sim.simulation import _Kinematics
+
+    nsamples = 4096
+    print(f"\nF  per kernel, ns per sample ({nsamples}-sample block, 20 kHz, 3000 rpm, best of 7)")
+    print(f"   {'kernel':34s} " + " ".join(f"{k:>8s}" for k in KERNELS) + "   ratio")
+    res: dict[str, dict[str, float]] = {}
+    for kernel in KERNELS:
+        with kernels.using(kernel):
+            sim = Simulator(Parameters().updated({"speed_rpm": 3000.0}))
+            sim.advance(nsamples)
+            integ = sim.integrator
+            lb = integ.lookback
+            count = integ.load_rows(nsamples) - lb - 1
+            kin = _Kinematics.concat(sim._past, sim._future(count)[0])
+            loads = sim.loads(kin)
+            state = integ.step(loads)
+            integ.x = sim.integrator.x
+            ramp = _Kinematics(kin.theta, kin.omega * (1.0 + 1e-3 * np.linspace(0, 1, len(
+                kin.omega))), kin.omega_dot, kin.load)
+            res[kernel] = {
+                "modal recursion (Integrator.step)": _best_ns(
+                    lambda i=integ, x=loads: i._step_modal(x, nsamples, None), nsamples),
+                "generalised loads (Simulator.loads)": _best_ns(
+                    lambda s=sim, k=kin: s.loads(k), nsamples),
+                "kinematics (Simulator._future)": _best_ns(
+                    lambda s=sim, c=count: s._future(c), nsamples),
+                "speed residual (ramp, Picard pass)": _best_ns(
+                    lambda s=sim, k=ramp, st=state: s._speed_residual(k, st), nsamples),
+            }
+    for name in res["numba"]:
+        a, b = res["numpy"][name], res["numba"][name]
+        print(f"   {name:34s} {a:8.1f} {b:8.1f}   x{a / b:.1f}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter runs (5 s end to end)")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--sections", default="ABCDEF", help="which sections to run (letters)")
     args = ap.parse_args()
+    run = set(args.sections.upper())
     load = os.getloadavg()
     print(f"bench_batch: load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}, "
           f"{os.cpu_count()} CPUs; numba kernels: {kernels.active()}")
     duration = 5.0 if args.quick else 20.0
-    a = section_a(args.repeats, duration)
-    section_b(100 if args.quick else 500)
-    section_c(1.0 if args.quick else 2.0, args.repeats)
+    a = section_a(args.repeats, duration) if "A" in run else {}
+    if "B" in run:
+        section_b(100 if args.quick else 500)
+    if "C" in run:
+        section_c(1.0 if args.quick else 2.0, args.repeats)
     best = a.get(("constant 3000 rpm", "numba", 1))
-    section_d(duration / best[1] if best else None)
-    section_e(duration, args.repeats)
+    if "D" in run:
+        section_d(duration / best[1] if best else None)
+    if "E" in run:
+        section_e(duration, args.repeats)
+    if "F" in run:
+        section_f()
     load = os.getloadavg()
     print(f"\nload average at the end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     return 0
