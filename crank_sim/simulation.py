@@ -428,7 +428,7 @@ class Simulator:
         future, jumps = self._future(integ.load_rows(nsamples) - lb - 1)
         kin = _Kinematics.concat(self._past, future)
         Q = self.loads(kin)
-        if not jumps and not np.any(self._past_held - self._past_held[-1]):
+        if not jumps and not (self._past_held != self._past_held[-1]).any():
             # No jump near this block: the split part is one constant, which the hold
             # carries exactly, so the plain load gives the same result.
             return self._finish(nsamples, kin, Q, self._integrate(kin, Q), None)
@@ -464,7 +464,7 @@ class Simulator:
         integ = self.integrator
         x0 = integ.x.copy()
         state = integ.step(*self._reduced(loads, per_step, switches))
-        if self.model.speed_dependent and np.any(kin.omega != self._omega_s):
+        if self.model.speed_dependent and (kin.omega != self._omega_s).any():
             integ.x = x0
             state = integ.step(*self._reduced(loads + self._speed_residual(kin, state),
                                               per_step, switches))

@@ -111,9 +111,10 @@ def modal_step(loads, s, nsteps, pp, gr, gi, polr, poli, z0r, z0i, dr, di, outm,
     nm = polr.shape[0]
     nodes = gr.shape[0]
     rows = loads.shape[0]
-    z = np.empty((BLAS_CHUNK, 2 * nm))
-    ut = np.empty((s, 2 * nm, CHUNK + (nodes - 1) // s + 1))
-    w = np.empty((2 * nm, CHUNK))
+    chunk = min(CHUNK, nsteps)
+    z = np.empty((min(BLAS_CHUNK, nsteps), 2 * nm))
+    ut = np.empty((s, 2 * nm, chunk + (nodes - 1) // s + 1))
+    w = np.empty((2 * nm, chunk))
     zr = z0r.copy()
     zi = z0i.copy()
     has_direct = dr.shape[0] > 0

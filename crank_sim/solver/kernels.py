@@ -129,7 +129,9 @@ def modal_step(integ, loads: np.ndarray, nsteps: int, direct: np.ndarray | None
     k = integ._kernel_arrays()
     z0 = integ._Vinv @ integ.x
     if direct is None:
-        dr = di = np.zeros((0, k["nm"]))
+        if "none" not in k:
+            k["none"] = np.zeros((0, k["nm"]))
+        dr = di = k["none"]
     else:
         dr, di = np.ascontiguousarray(direct.real), np.ascontiguousarray(direct.imag)
     out = np.empty((nsteps, 2 * integ.ndof))
@@ -164,11 +166,12 @@ def generalised_loads(exc, theta: np.ndarray, omega: np.ndarray, omega_dot: np.n
         arr["coef_t"] = np.ascontiguousarray(arr["coef"].T)
         exc.mean_brake_torque(1000.0, 0.0)  # computes the unit traces' mean torques
         arr["trace"] = np.array(exc._trace_torques, dtype=float)
-    ff = -1
-    trace = np.zeros(0)
-    if bench is not None:
-        trace = np.append(arr["trace"], bench[0])
-        ff = -1 if bench[1] is None else int(bench[1])
+    ff, trace = -1, arr.get(("trace", bench))
+    if trace is None:  # the unit traces' mean torques and the wind-up, per bench (cached)
+        trace = arr["trace", bench] = (np.zeros(0) if bench is None
+                                       else np.append(arr["trace"], bench[0]))
+    if bench is not None and bench[1] is not None:
+        ff = int(bench[1])
     out = np.empty((len(theta), mr.shape[0]))
     c = np.ascontiguousarray
     mod.generalised_loads(c(theta, dtype=np.float64), c(omega, dtype=np.float64),
