@@ -414,12 +414,17 @@ while time.monotonic() < end:
 print(count[0], flush=True)
 """
 
-#: (label, environment, parameter overrides) of the variants compared side by side.
+#: (label, environment, parameter overrides) of the variants compared side by side:
+#: CRANK_SIM_PUBLISH=messages|bytes (crank_sim.nodes.wire), CRANK_SIM_PACING=timer|thread
+#: (crank_sim.nodes.pacing); the first and the last two are "before" and "after" issue 13.
+_OLD = {"CRANK_SIM_PUBLISH": "messages", "CRANK_SIM_PACING": "timer"}
+_NEW = {"CRANK_SIM_PUBLISH": "bytes", "CRANK_SIM_PACING": "thread"}
 VARIANTS = (
-    ("messages, monitor 1 kHz", {"CRANK_SIM_PUBLISH": "messages"}, {"monitor_rate": 1000.0}),
-    ("bytes,    monitor 1 kHz", {"CRANK_SIM_PUBLISH": "bytes"}, {"monitor_rate": 1000.0}),
-    ("messages, monitor off", {"CRANK_SIM_PUBLISH": "messages"}, {"monitor_rate": 0.0}),
-    ("bytes,    monitor off", {"CRANK_SIM_PUBLISH": "bytes"}, {"monitor_rate": 0.0}),
+    ("messages timer, monitor 1k", _OLD, {"monitor_rate": 1000.0}),
+    ("bytes    timer, monitor 1k", {**_NEW, "CRANK_SIM_PACING": "timer"}, {"monitor_rate": 1000.0}),
+    ("bytes   thread, monitor 1k", _NEW, {"monitor_rate": 1000.0}),
+    ("messages timer, monitor off", _OLD, {"monitor_rate": 0.0}),
+    ("bytes   thread, monitor off", _NEW, {"monitor_rate": 0.0}),
 )
 
 
@@ -457,6 +462,14 @@ def _run_variant(domain: int, seconds: float, env: dict, overrides: dict) -> dic
                 acc[key] += time.thread_time() - c0
         return wrapper
 
+    ticks: list[float] = []  # entry of every tick's block loop (timer or thread), monotonic s
+    run_blocks = node._run_blocks
+
+    def on_run_blocks(count):
+        ticks.append(time.monotonic())
+        return run_blocks(count)
+
+    node._run_blocks = on_run_blocks
     node.sim.advance = timed("advance", node.sim.advance)
     node._publish_block = timed("publish", node._publish_block)
     if node.monitor is not None:
@@ -476,7 +489,11 @@ def _run_variant(domain: int, seconds: float, env: dict, overrides: dict) -> dic
         spin_until(ex, w0 + seconds)
         wall = time.monotonic() - w0
         cpu = (time.process_time() - c0) / wall
+        period = node.block_samples / node.fs
+        t = np.array([x for x in ticks if x >= w0])
+        late = np.abs(np.diff(t) - period) if len(t) > 2 else np.zeros(1)
         out = {"cpu": cpu, **{k: v / wall for k, v in acc.items()},
+               "jitter_p99": float(np.percentile(late, 99)), "jitter_max": float(late.max()),
                "misses": node.pacer.deadline_misses - misses0,
                "blocks": node.published_blocks - blocks0}
         consumer.communicate(timeout=30)
@@ -489,17 +506,23 @@ def _run_variant(domain: int, seconds: float, env: dict, overrides: dict) -> dic
     return out
 
 
-def _idle_cpu(domain: int, seconds: float, period: float) -> float:
-    """A bare rclpy node with one no-op timer at the block period on the node's executor."""
+def _idle_cpu(domain: int, seconds: float, period: float, thread: bool = False) -> float:
+    """A bare rclpy node on the node's executor with a no-op tick every ``period`` s: a ROS
+    timer, or (``thread``) a PacingThread (the node's two ways of pacing)."""
     import rclpy
     from rclpy.context import Context
 
     from crank_sim.nodes.executors import make_executor
+    from crank_sim.nodes.pacing import PacingThread
 
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node("bench_idle", context=ctx)
-    node.create_timer(period, lambda: None)
+    pacer = None
+    if thread:
+        pacer = PacingThread(period, lambda: None, lambda exc: None).start()
+    else:
+        node.create_timer(period, lambda: None)
     ex = make_executor(context=ctx)
     ex.add_node(node)
     try:
@@ -508,6 +531,8 @@ def _idle_cpu(domain: int, seconds: float, period: float) -> float:
         spin_until(ex, w0 + seconds)
         return (time.process_time() - c0) / (time.monotonic() - w0)
     finally:
+        if pacer is not None:
+            pacer.stop()
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
@@ -524,31 +549,38 @@ def bench_variants(seconds: float, domain: int, rounds: int = 2, variants=VARIAN
     """
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     results: dict[str, list[dict]] = {label: [] for label, _, _ in variants}
-    idle: list[float] = []
+    idle: dict[str, list[float]] = {"timer": [], "thread": []}
     load0 = os.getloadavg()
     for _ in range(rounds):
         for label, env, overrides in variants:
             results[label].append(_run_variant(domain, seconds, env, overrides))
-        idle.append(_idle_cpu(domain, min(seconds, 3.0), 0.01))
+        for kind in idle:
+            idle[kind].append(_idle_cpu(domain, min(seconds, 3.0), 0.01, kind == "thread"))
     load1 = os.getloadavg()
-    floor = float(np.mean(idle))
+    floors = {k: float(np.mean(v)) for k, v in idle.items()}
     print(f"\nside by side ({rounds} alternating rounds of {seconds:g} s per variant, a consumer "
           f"of every stream in another process; load average {load0[0]:.2f} {load0[1]:.2f} "
           f"{load0[2]:.2f} -> {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}; % of one core, "
           "process CPU time):")
     print(f"  {'variant':<28}{'node':>8}{'advance':>9}{'publish':>9}{'monitor':>9}{'rest':>8}"
-          f"{'- idle':>8}{'misses':>8}   runs")
-    for label, rows in results.items():
+          f"{'- idle':>8}{'misses':>8}{'jit p99':>9}{'max':>7}   runs")
+    for (label, env, _), rows in zip(variants, results.values(), strict=True):
+        floor = floors["timer" if env.get("CRANK_SIM_PACING") == "timer" else "thread"]
         m = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
         runs = ", ".join(f"{r['cpu']:.2%}" for r in rows)
         print(f"  {label:<28}{m['cpu']:8.2%}{m['advance']:9.2%}{m['publish']:9.2%}"
               f"{m['monitor']:9.2%}{m['cpu'] - m['advance'] - m['publish']:8.2%}"
-              f"{m['cpu'] - floor:8.2%}{sum(r['misses'] for r in rows):>8d}   "
+              f"{m['cpu'] - floor:8.2%}{sum(r['misses'] for r in rows):>8d}"
+              f"{1e3 * m['jitter_p99']:9.2f}{1e3 * max(r['jitter_max'] for r in rows):7.2f}   "
               f"{runs}")
-    print(f"  idle rclpy node, one 100 Hz no-op timer, same executor: {floor:.2%} "
-          f"(runs: {', '.join(f'{x:.2%}' for x in idle)})")
+    for kind, runs in idle.items():
+        what = "ROS timer" if kind == "timer" else "PacingThread"
+        print(f"  idle rclpy node, a 100 Hz no-op {what}, same executor: {floors[kind]:.2%} "
+              f"(runs: {', '.join(f'{x:.2%}' for x in runs)})")
     print("  publish includes monitor (the JointState stream inside the block path); rest = "
-          "executor, timer, status, diagnostics, DDS threads; '- idle' = node minus the idle node")
+          "executor, ticks, status, diagnostics, DDS threads;\n  '- idle' = node minus the "
+          "idle node paced the same way; misses: deadline misses over all runs;\n  jit: "
+          "|tick interval - block period| at the node, ms (p99 mean over runs, max over runs)")
 
 
 def main() -> int:

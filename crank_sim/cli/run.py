@@ -114,8 +114,11 @@ def _run(args: argparse.Namespace, params, stop) -> int:
     recorder = sim = executor = spectrum = None
     try:
         ctx = session.context
+        # recording in this process: the recorder shares the executor, so the ticks
+        # come from the executor too (an overloaded simulator cannot starve the bag)
+        pacing = "timer" if args.record else None
         try:
-            sim = create_quietly(lambda: SimulatorNode(context=ctx,
+            sim = create_quietly(lambda: SimulatorNode(context=ctx, pacing=pacing,
                                                        parameter_overrides=overrides))
         except rcl_error() as exc:
             raise CliError(node_error_text(exc)) from None
@@ -150,6 +153,8 @@ def _run(args: argparse.Namespace, params, stop) -> int:
         def show_status() -> None:
             if recorder is not None and recorder.failure is not None and not stop:
                 stop.request()  # disk full ...: the bag is finished, the run ends (exit 1)
+            if sim.failure is not None and not stop:
+                stop.request()  # the simulator's pacing thread died (logged): exit 1
             now = time.monotonic()
             if now >= status["next"]:
                 line = _status_line(sim, now - start)
@@ -188,6 +193,8 @@ def _run(args: argparse.Namespace, params, stop) -> int:
             session.__exit__(None, None, None)
     if recorder is not None and recorder.failure is not None:
         raise CliError(f"--record '{args.record}': {recorder.failure}", code=1)
+    if sim is not None and sim.failure is not None:
+        raise CliError(f"simulator: {sim.failure}", code=1)
     return 0
 
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+import traceback
 from collections import deque
 from functools import partial
 from typing import Any
@@ -46,6 +47,7 @@ from crank_sim.nodes.command_guard import SAFE_LOAD, CommandGuard, fully_qualifi
 from crank_sim.nodes.executors import node_main
 from crank_sim.nodes.messages import COMMAND_QOS, LATCHED_QOS, STREAM_QOS, block_to_msg
 from crank_sim.nodes.monitor import MonitorPublisher
+from crank_sim.nodes.pacing import PacingThread, pacing_thread_wanted
 from crank_sim.nodes.params import coerce_types, declare_spec, warn_unknown_overrides
 from crank_sim.nodes.udp_output import UdpOutput
 from crank_sim.nodes.wire import block_encoder, serialized_publishing
@@ -68,11 +70,18 @@ class SimulatorNode(Node):
 
     Args:
         node_name: ROS node name (the params file key is ``/**/crank_sim``).
+        pacing: ``"thread"`` (ticks from a pacing thread, the default on the wall and
+            the own clock), ``"timer"`` (a ROS timer on the executor; always with
+            ``use_sim_time``) or None ($CRANK_SIM_PACING, default thread). A process that
+            also consumes the streams on the same executor (``crank_sim run --record``)
+            asks for the timer: the executor then alternates ticks and the consumer's
+            callbacks, so an overloaded simulator (fs 1 MHz) cannot starve the recorder.
         **node_kwargs: passed to rclpy Node (context, namespace,
             parameter_overrides, ...). The namespace defaults to ``/crank``.
     """
 
-    def __init__(self, node_name: str = NODE_NAME, **node_kwargs: Any) -> None:
+    def __init__(self, node_name: str = NODE_NAME, pacing: str | None = None,
+                 **node_kwargs: Any) -> None:
         node_kwargs.setdefault("namespace", streams.DEFAULT_NAMESPACE)
         super().__init__(node_name, **node_kwargs)
         self._lock = threading.RLock()
@@ -143,17 +152,30 @@ class SimulatorNode(Node):
                                ("load", streams.TOPIC_CMD_LOAD))}
 
         period = params["block_period"]
+        self.failure: str | None = None  # set when the pacing thread died (node_main exits 1)
+        self._pacing: PacingThread | None = None
         if self._own_clock:  # paced by the wall, whatever the simulated clock does
-            steady = Clock(clock_type=ClockType.STEADY_TIME)
             tick = period / self.time_scale if self.time_scale > 0 else 1e-3
-            self._timer = self.create_timer(min(tick, period), self._tick, clock=steady)
+            period = min(tick, period)
+        # Ticks on the wall or the own clock come from a pacing thread (cheaper than a
+        # timer; the executor serves commands and parameters); with use_sim_time they
+        # follow /clock, so a ROS timer on the node clock. The stream starts when the
+        # node is first spun, either way: the thread is started by a one-shot timer.
+        wanted = pacing_thread_wanted() if pacing is None else pacing == "thread"
+        self.pacing = "thread" if wanted and not self._sim_time else "timer"
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if self.pacing == "thread":
+            self._tick_period = period
+            self._timer = self.create_timer(1e-3, self._start_pacing, clock=steady)
+        elif self._own_clock:
+            self._timer = self.create_timer(period, self._tick, clock=steady)
         else:
             self._timer = self.create_timer(period, self._tick)
         # Status and diagnostics ride on the tick: fewer timers, less executor overhead.
         self._status_every = 1.0 / params["status_rate"]
         self._diag_every = 1.0 / params["diagnostics_rate"]
         self._next_status = self._next_diag = 0.0
-        self._started = self._epoch_published = False
+        self._started = self._epoch_published = self._stopped = False
         self._restart_clock()
         self._last_tick_done = time.monotonic()
         if self._sim_time:  # ticks follow /clock: a silent /clock must not silence diagnostics
@@ -266,12 +288,35 @@ class SimulatorNode(Node):
                     self._sim_clock_ns = self.pacer.epoch_ns + int(self.sim.index * NS // self.fs)
                 self.pub_clock.publish(ClockMsg(clock=_time_msg(self._sim_clock_ns)))
 
-    def stop(self) -> None:
-        """Stop simulating and publishing (the node stays up, e.g. to drain a recorder)."""
+    def _start_pacing(self) -> None:
+        """First spin: hand the ticks to the pacing thread (one-shot timer callback)."""
         self._timer.cancel()
+        with self._lock:
+            if self._pacing is None and not self._stopped:
+                self._pacing = PacingThread(self._tick_period, self._tick, self._pacing_failed,
+                                            name="crank_sim pacing").start()
+
+    def _pacing_failed(self, exc: BaseException) -> None:
+        """The pacing thread ended on an exception: log it loudly (not at shutdown)."""
+        if not self.context.ok() or self._stopped:
+            return  # the context went down under a running tick: nothing to report
+        self.failure = f"the simulation stopped: {type(exc).__name__}: {exc}"
+        self.get_logger().error(
+            self.failure + "\n" + "".join(traceback.format_exception(exc)).rstrip())
+
+    def stop(self) -> None:
+        """Stop simulating and publishing (the node stays up, e.g. to drain a recorder).
+
+        Returns once a running tick has finished: nothing is published after it.
+        """
+        self._stopped = True
+        self._timer.cancel()
+        if self._pacing is not None:
+            self._pacing.stop()
 
     def destroy_node(self) -> None:
-        """Close the UDP output with the node."""
+        """Stop the ticks and close the UDP output with the node."""
+        self.stop()
         self.udp.close()
         super().destroy_node()
 
@@ -427,7 +472,9 @@ class SimulatorNode(Node):
                     raise ParameterError(f"parameter '{p.name}' cannot change while running "
                                          "(restart the node with the new value)")
                 updates[p.name] = p.value
-            candidate = self.params.updated({**self._pending, **updates})
+            with self._lock:  # the pacing thread may be applying the pending ones
+                base, pending = self.params, dict(self._pending)
+            candidate = base.updated({**pending, **updates})
             self.guard.check_parameters({k: candidate[k] for k in updates})
             assemble(candidate)  # refuses non-physical combinations, naming the keys
         except ParameterError as exc:

@@ -1,0 +1,196 @@
+"""The simulator node's pacing thread: ticks off the executor, commands between blocks.
+
+By default the ticks come from :class:`crank_sim.nodes.pacing.PacingThread`
+(wall or own clock) and the executor serves commands and parameters; with
+``use_sim_time`` (or ``CRANK_SIM_PACING=timer``) a ROS timer ticks. Either way
+a command is applied between blocks, never inside one, and is never lost;
+``stop()`` returns after the running tick; an exception in a tick ends the
+thread loudly (``failure``), it does not vanish.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64, Float64MultiArray
+
+from crank_sim import streams
+from crank_sim.nodes import pacing
+from crank_sim.nodes.messages import msg_to_block
+from crank_sim.nodes.simulator_node import SimulatorNode
+
+PROBE_QOS = rclpy.qos.QoSProfile(depth=1000, reliability=rclpy.qos.ReliabilityPolicy.RELIABLE)
+
+
+class Rig:
+    def __init__(self, domain: int, **overrides) -> None:
+        self.ctx = rclpy.context.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = SimulatorNode(context=self.ctx, parameter_overrides=[
+            Parameter(k, value=v) for k, v in {"monitor_rate": 0.0, **overrides}.items()])
+        self.probe = rclpy.create_node("pacing_probe", context=self.ctx)
+        self.blocks: list[np.ndarray] = []
+        self.probe.create_subscription(
+            Float64MultiArray, streams.resolve(streams.TOPIC_ANGULAR),
+            lambda m: self.blocks.append(msg_to_block(m)[1]), PROBE_QOS)
+        self.cmd_speed = self.probe.create_publisher(
+            Float64, streams.resolve(streams.TOPIC_CMD_SPEED), 10)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.probe)
+
+    def spin_until(self, cond, timeout: float = 15.0) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+            if cond():
+                return True
+        return False
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.probe.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def test_pacing_thread_ticks_until_stop_and_stream_is_continuous(ros_domain, monkeypatch):
+    monkeypatch.delenv(pacing.PACING_ENV, raising=False)
+    rig = Rig(ros_domain)
+    try:
+        assert rig.node.pacing == "thread"
+        assert rig.spin_until(lambda: len(rig.blocks) >= 30)
+        threads = {t.name for t in threading.enumerate()}
+        assert "crank_sim pacing" in threads
+        rig.node.stop()
+        stopped_at = rig.node.published_blocks
+        assert "crank_sim pacing" not in {t.name for t in threading.enumerate()}
+        rig.spin_until(lambda: False, timeout=0.3)  # nothing is published after stop()
+        assert rig.node.published_blocks == stopped_at
+        t = np.concatenate([b[:, 0] for b in rig.blocks])
+        assert np.all(np.diff(np.rint(t * rig.node.fs)) == 1)  # every sample, in order
+    finally:
+        rig.close()
+
+
+@pytest.mark.parametrize("overrides,env,expected", [
+    ({"use_sim_time": True}, "thread", "timer"),  # ticks follow /clock
+    ({}, "timer", "timer"),
+    ({"time_scale": 3.0}, "thread", "thread"),
+])
+def test_pacing_choice(ros_domain, monkeypatch, overrides, env, expected):
+    monkeypatch.setenv(pacing.PACING_ENV, env)
+    rig = Rig(ros_domain, **overrides)
+    try:
+        assert rig.node.pacing == expected
+        if not overrides.get("use_sim_time"):
+            assert rig.spin_until(lambda: len(rig.blocks) >= 5)
+    finally:
+        rig.close()
+
+
+def test_the_caller_can_ask_for_the_timer(ros_domain, monkeypatch):
+    """``crank_sim run --record`` does: its recorder shares the executor with the ticks."""
+    monkeypatch.delenv(pacing.PACING_ENV, raising=False)
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    try:
+        node = SimulatorNode(context=ctx, pacing="timer")
+        assert node.pacing == "timer"
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_a_command_during_a_long_tick_is_applied_between_blocks(ros_domain, monkeypatch):
+    """Commands arrive on the executor thread while the pacing thread is inside a block."""
+    monkeypatch.delenv(pacing.PACING_ENV, raising=False)
+    rig = Rig(ros_domain)
+    try:
+        assert rig.spin_until(lambda: len(rig.blocks) >= 3)
+        sim = rig.node.sim
+        inside, mid_block, applied = [False], [], []
+        advance, set_commands = sim.advance, sim.set_commands
+
+        def slow_advance(n):
+            inside[0] = True
+            try:
+                time.sleep(0.004)  # a long block: commands land inside it
+                return advance(n)
+            finally:
+                inside[0] = False
+
+        def watched_set_commands(**kw):
+            mid_block.append(inside[0])
+            applied.append(kw)
+            return set_commands(**kw)
+
+        sim.advance, sim.set_commands = slow_advance, watched_set_commands
+        targets = [1200.0 + 100.0 * k for k in range(15)]
+        for rpm in targets:
+            rig.cmd_speed.publish(Float64(data=rpm))
+            rig.spin_until(lambda: False, timeout=0.013)
+        assert rig.spin_until(lambda: sim.speed_command == targets[-1])
+        got = [kw["speed_rpm"] for kw in applied if "speed_rpm" in kw]
+        assert got == targets  # none lost, in order
+        assert not any(mid_block)  # never inside a block
+    finally:
+        rig.close()
+
+
+def test_an_exception_in_a_tick_ends_the_thread_loudly(ros_domain, monkeypatch):
+    monkeypatch.delenv(pacing.PACING_ENV, raising=False)
+    rig = Rig(ros_domain)
+    try:
+        assert rig.spin_until(lambda: len(rig.blocks) >= 2)
+
+        def broken(n):
+            raise RuntimeError("integrator exploded")
+
+        rig.node.sim.advance = broken
+        assert rig.spin_until(lambda: rig.node.failure is not None)
+        assert "RuntimeError: integrator exploded" in rig.node.failure
+        assert not rig.node._pacing.alive
+    finally:
+        rig.close()
+
+
+def test_wakeups_keep_the_phase_and_skip_the_missed_ones():
+    assert pacing.next_wake(1.0, 1.004, 0.01) == pytest.approx(1.01)
+    assert pacing.next_wake(1.0, 1.035, 0.01) == pytest.approx(1.04)  # 1.01-1.03 skipped
+    assert pacing.next_wake(1.0, 1.01, 0.01) == pytest.approx(1.02)  # due now: the next one
+    wake = 5.0
+    for now in (5.001, 5.0375, 5.041, 5.2):
+        wake = pacing.next_wake(wake, now, 0.01)
+        assert wake > now and wake - now <= 0.01 + 1e-12
+        assert abs((wake - 5.0) / 0.01 - round((wake - 5.0) / 0.01)) < 1e-6  # on the grid
+
+
+def test_pacing_thread_ticks_until_stopped_and_hands_over_errors():
+    calls, errors = [], []
+    p = pacing.PacingThread(0.002, lambda: calls.append(1), errors.append).start()
+    end = time.monotonic() + 10.0
+    while len(calls) < 5 and time.monotonic() < end:
+        time.sleep(0.01)
+    p.stop()
+    assert not p.alive and len(calls) >= 5 and p.ticks == len(calls) and not errors
+    n = len(calls)
+    time.sleep(0.02)
+    assert len(calls) == n  # no tick after stop()
+
+    def bad():
+        raise ZeroDivisionError("tick")
+
+    q = pacing.PacingThread(0.002, bad, errors.append).start()
+    end = time.monotonic() + 10.0
+    while q.alive and time.monotonic() < end:  # the first tick raises: the thread ends
+        time.sleep(0.01)
+    assert not q.alive and len(errors) == 1 and isinstance(errors[0], ZeroDivisionError)
+    with pytest.raises(ValueError):
+        pacing.PacingThread(0.0, bad, errors.append)
