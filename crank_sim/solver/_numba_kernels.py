@@ -62,6 +62,26 @@ def _fir(ut, s, n, gr, gi, m, nm, wr, wi):
 
 
 @njit(**_JIT)
+def _fir7(ut, n, gr, gi, m, nm, wr, wi):
+    """:func:`_fir` for the default hold (s = 2, taps at grid rows -2..4 around the step):
+    all seven taps in one pass, each input read once."""
+    g0, g1, g2, g3, g4, g5, g6 = gr[0, m], gr[1, m], gr[2, m], gr[3, m], gr[4, m], gr[5, m], \
+        gr[6, m]
+    h0, h1, h2, h3, h4, h5, h6 = gi[0, m], gi[1, m], gi[2, m], gi[3, m], gi[4, m], gi[5, m], \
+        gi[6, m]
+    er, ei, odr, odi = ut[0, m], ut[0, nm + m], ut[1, m], ut[1, nm + m]
+    for k in range(n):
+        a0, a2, a4, a6 = er[k], er[k + 1], er[k + 2], er[k + 3]
+        b0, b2, b4, b6 = ei[k], ei[k + 1], ei[k + 2], ei[k + 3]
+        a1, a3, a5 = odr[k], odr[k + 1], odr[k + 2]
+        b1, b3, b5 = odi[k], odi[k + 1], odi[k + 2]
+        wr[k] = (wr[k] + g0 * a0 - h0 * b0 + g1 * a1 - h1 * b1 + g2 * a2 - h2 * b2
+                 + g3 * a3 - h3 * b3 + g4 * a4 - h4 * b4 + g5 * a5 - h5 * b5 + g6 * a6 - h6 * b6)
+        wi[k] = (wi[k] + g0 * b0 + h0 * a0 + g1 * b1 + h1 * a1 + g2 * b2 + h2 * a2
+                 + g3 * b3 + h3 * a3 + g4 * b4 + h4 * a4 + g5 * b5 + h5 * a5 + g6 * b6 + h6 * a6)
+
+
+@njit(**_JIT)
 def _rec(w, n, polr, poli, zr, zi, z):
     """z[k, m] (Re), z[k, nm + m] (Im): the pole recursion over n steps of w, four modes at a
     time in registers; zr, zi (nm,) the state, updated."""
@@ -105,8 +125,9 @@ def modal_step(loads, s, nsteps, pp, gr, gi, polr, poli, z0r, z0i, dr, di, outm,
     (nm,): poles exp(lambda h); z0r, z0i (nm,): modal state before the block; dr, di
     (nsteps or 0, nm): modal step-load increments; outm (2 nm, 2n): Re/Im -> state.
     Per :data:`BLAS_CHUNK` steps: the projection (a matrix product), then per
-    :data:`CHUNK` steps the hold's FIR per mode (vectorised over the steps) and the pole
-    recursion ``z <- pole z + w`` (four modes at a time), then the output product.
+    :data:`CHUNK` steps the hold's FIR per mode (vectorised over the steps; the default
+    hold's seven taps in one pass) and the pole recursion ``z <- pole z + w`` (four modes
+    at a time), then the output product.
     """
     nm = polr.shape[0]
     nodes = gr.shape[0]
@@ -130,7 +151,10 @@ def modal_step(loads, s, nsteps, pp, gr, gi, polr, poli, z0r, z0i, dr, di, outm,
                 for k in range(n):
                     wr[k] = dr[b0 + k0 + k, m] if has_direct else 0.0
                     wi[k] = di[b0 + k0 + k, m] if has_direct else 0.0
-                _fir(ut, s, n, gr, gi, m, nm, wr, wi)
+                if s == 2 and nodes == 7:
+                    _fir7(ut, n, gr, gi, m, nm, wr, wi)
+                else:
+                    _fir(ut, s, n, gr, gi, m, nm, wr, wi)
             _rec(w, n, polr, poli, zr, zi, z[k0:])
         out[b0:b0 + nb] = np.dot(z[:nb], outm)
 
