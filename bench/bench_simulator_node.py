@@ -23,9 +23,18 @@ Measured over a window of --seconds (15; 5 with --quick) after discovery:
           leaves the old speed) -> that block arrives at the helper (t3). Total = t3 - t0.
           /crank/speed_rpm (20 Hz) is not used: it is too coarse for this.
 
-Targets (issue 3): CPU <= 5 % of one core, p99 period jitter <= 2 ms.
+Side by side (issues 10 and 13; one process, alternating rounds): fresh nodes with
+CRANK_SIM_PUBLISH=messages|bytes (crank_sim.nodes.wire), CRANK_SIM_PACING=timer|thread
+(crank_sim.nodes.pacing) and monitor_rate 1000|0, each with a consumer of every stream in
+another process (reliable: the recorder's case); node CPU, the per-block split (advance,
+block publishing, the monitor inside it, rest), the same minus an idle rclpy node paced the
+same way, deadline misses and tick jitter. The first row is the path before issue 13, the
+third the default after it.
 
-Usage: python bench/bench_simulator_node.py [--quick] [--seconds S] [--domain N]
+Targets: issue 3: CPU <= 5 % of one core, p99 period jitter <= 2 ms; issue 13: CPU <= 4 %.
+
+Usage: python bench/bench_simulator_node.py [--quick] [--seconds S] [--domain N] [--rounds R]
+       [--no-compare]
 """
 
 from __future__ import annotations
@@ -50,6 +59,7 @@ from crank_sim.domains import reserve_domain_id  # noqa: E402
 STEP_EVERY_S = 2.0
 STEPS_RPM = (2000.0, 1000.0)
 TARGET_CPU = 0.05
+TARGET_CPU_13 = 0.04
 TARGET_JITTER_P99_S = 0.002
 
 
@@ -269,19 +279,12 @@ def bench(seconds: float, domain: int) -> int:
         # the helper's window is over: read its report (larger than a pipe buffer)
         out = proc.communicate(timeout=60)[0]
         floor_stats = json.loads(floor.communicate(timeout=30)[0].strip().splitlines()[-1])
-        # baseline: what the executor and the timers cost with nothing to do
+        # baseline: what the executor and the ticks cost with nothing to do, paced the
+        # way the node is (its tick timer, or its pacing thread; status rides on the tick)
+        node.stop()
         ex.remove_node(node)
-        idle_node = rclpy.create_node("bench_idle", context=ctx)
-        rates = (1.0 / period,)  # the node's single tick timer (status rides on it)
-        for rate in rates:
-            idle_node.create_timer(1.0 / rate, lambda: None)
-        ex.add_node(idle_node)
-        spin_until(ex, time.monotonic() + 0.5)
-        i0, ic0 = time.monotonic(), time.process_time()
-        spin_until(ex, i0 + min(3.0, seconds / 2))
-        idle = (time.process_time() - ic0) / (time.monotonic() - i0)
-        ex.remove_node(idle_node)
-        idle_node.destroy_node()
+        rates = (1.0 / period,)
+        idle = _idle_cpu(domain, min(3.0, seconds / 2), period, node.pacing == "thread")
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -303,7 +306,9 @@ def bench(seconds: float, domain: int) -> int:
 
     print(f"bench_simulator_node: SimulatorNode default parameters, fs {fs:g} Hz, blocks of "
           f"{block} samples ({1e3 * period:g} ms), time_scale {node.time_scale:g}; "
-          f"domain {domain}, localhost; window {wall:.1f} s")
+          f"domain {domain}, localhost; window {wall:.1f} s; ticks from the "
+          f"{node.pacing}, publishing {'bytes' if node._serialized else 'messages'} "
+          "(CRANK_SIM_PACING, CRANK_SIM_PUBLISH)")
     print(f"load average: start {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}, "
           f"end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} ({os.cpu_count()} CPUs)\n")
     machine = (j1[0] - j0[0]) / max(1, j1[1] - j0[1]) * (os.cpu_count() or 1)
@@ -318,8 +323,9 @@ def bench(seconds: float, domain: int) -> int:
     print(f"    rest                {cpu - adv - pub:6.2%}   (executor, timers, status, "
           "diagnostics, DDS threads)")
     rates_text = "/".join(f"{r:g}" for r in rates)
-    print(f"  for scale: a bare node with no-op timers at the node's rates ({rates_text} Hz) "
-          f"on the same executor: {idle:.2%} of one core")
+    print(f"  for scale: a bare node with a no-op tick at the node's rate ({rates_text} Hz, "
+          f"{'a PacingThread' if node.pacing == 'thread' else 'a ROS timer'}) on the same "
+          f"executor: {idle:.2%} of one core; the node costs {cpu - idle:+.2%} over it")
     print(f"  node pacer: {misses} deadline misses, {gaps} gaps\n")
     print(f"block period ({1e3 * period:g} ms nominal), ms:"
           f"{'p50':>22}{'p99':>8}{'max':>8}")
@@ -381,8 +387,9 @@ def bench(seconds: float, domain: int) -> int:
     jit = sub.get("jitter_ms", {}).get("p99", float("inf"))
     jit_ok = jit <= 1e3 * TARGET_JITTER_P99_S
     print("\ntargets:")
-    print(f"  CPU <= {TARGET_CPU:.0%} of one core: measured {cpu:.2%} -> "
-          f"{'MET' if cpu_ok else 'NOT MET'}")
+    print(f"  CPU <= {TARGET_CPU:.0%} of one core (issue 3; issue 13: <= {TARGET_CPU_13:.0%}): "
+          f"measured {cpu:.2%} -> {'MET' if cpu_ok else 'NOT MET'}"
+          f"{'' if cpu <= TARGET_CPU_13 else ' (issue 13: NOT MET)'}")
     print(f"  p99 period jitter <= {1e3 * TARGET_JITTER_P99_S:g} ms (subscriber, other process): "
           f"measured {jit:.3f} ms -> {'MET' if jit_ok else 'NOT MET'}")
     floor_p99 = floor_stats["late_ms"]["p99"]

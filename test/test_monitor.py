@@ -63,6 +63,22 @@ def test_streaming_equals_one_shot_convolution_for_any_block_size():
         np.testing.assert_allclose(y[inner], full[pos[inner] + dec.delay], rtol=0, atol=1e-12)
 
 
+def test_each_output_is_the_fir_at_its_centre_bit_for_bit():
+    """The definition, one dot product per output (what the monitor published before the
+    stacked form): the same float64 bits, for blocks that cut windows anywhere."""
+    rng = np.random.default_rng(7)
+    x = rng.standard_normal((3000, 5)) * np.array([1e-3, 1.0, 1e3, 1e-9, 7.0])
+    dec = Decimator(FS, 20)
+    first = 40  # from the first sample on: no held-constant history in the windows used
+    idx, y = feed(dec, x, first=first, block=137)
+    taps, d = dec.taps, dec.delay
+    keep = idx - d >= first
+    idx, y = idx[keep], y[keep]
+    assert len(idx) > 100
+    ref = np.stack([taps @ x[i - d - first:i + d + 1 - first] for i in idx.tolist()])
+    assert np.array_equal(y.view(np.uint64), ref.view(np.uint64))
+
+
 def test_gap_and_channel_change_restart_the_filter():
     dec = Decimator(FS, 10)
     x = np.ones((500, 2))

@@ -30,6 +30,7 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 from scipy import signal as sps
 
 #: Band edges as fractions of the output rate.
@@ -176,8 +177,14 @@ class Decimator:
         last = self._buf_first + len(buf) - 1 - self.delay  # last centre with its future
         centres = np.arange(self._next, last + 1, self.factor, dtype=np.int64)
         if len(centres):
-            taps, starts = self.taps, centres - self.delay - self._buf_first
-            y = np.stack([taps @ buf[s:s + len(taps)] for s in starts.tolist()])  # (K, C)
+            taps, first = self.taps, int(centres[0]) - self.delay - self._buf_first
+            # every output's window of input rows at once, as a read-only strided view
+            # (K, taps, C): one stacked matmul, the same products and sums as one
+            # ``taps @ buf[s:s + taps]`` per output (bit for bit), without the Python loop
+            step, row = buf.strides[0], buf.strides[1]
+            windows = as_strided(buf[first:], shape=(len(centres), len(taps), channels),
+                                 strides=(self.factor * step, step, row), writeable=False)
+            y = np.matmul(taps, windows)  # (K, C)
             self._next = int(centres[-1]) + self.factor
         else:
             y = np.empty((0, channels))
