@@ -1,6 +1,8 @@
 """The numba kernels behind :mod:`crank_sim.solver.kernels` (imported only when selected).
 
-Every function is ``nopython``, ``nogil`` and cached. Arrays are float64, C-contiguous.
+Every function is ``nopython``, ``nogil`` and cached (:data:`crank_sim.solver._jit.JIT`).
+Arrays are float64, C-contiguous. This module holds the modal recursion; the excitation and
+kinematics kernels live in :mod:`crank_sim.solver._numba_loads` and are re-exported here.
 """
 
 from __future__ import annotations
@@ -8,9 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-#: ``contract`` only (fused multiply-add): results change at rounding, NaN/inf semantics kept.
-_JIT = {"cache": True, "nogil": True, "fastmath": {"contract"}, "error_model": "numpy"}
-
+from crank_sim.solver._jit import JIT as _JIT
+from crank_sim.solver._numba_loads import generalised_loads, kinematics, speed_residual
 
 #: Steps per chunk of the modal FIR and recursion (its phase rows, 2 x 2 nm x 130, and
 #: modal inputs, 2 nm x 128, stay in the L1 cache) and per chunk of the two matrix products
@@ -157,185 +158,6 @@ def modal_step(loads, s, nsteps, pp, gr, gi, polr, poli, z0r, z0i, dr, di, outm,
                     _fir(ut, s, n, gr, gi, m, nm, wr, wi)
             _rec(w, n, polr, poli, zr, zi, z[k0:])
         out[b0:b0 + nb] = np.dot(z[:nb], outm)
-
-
-@njit(**_JIT)
-def generalised_loads(theta, omega, omega_dot, load, coef, inv_h, offsets, scale, same_pin,
-                      engine, boost, fmep, bench, ff, mr, idx, out):
-    """Generalised load Q (N, ndof) into ``out``: engine map, pressure table, slider crank.
-
-    coef (segments, 12): spline coefficients of the unit traces per segment;
-    engine = (lam, R, area, p_cc, m_osc, p_int0, p_wot, p_boost_full, p_exh0, dp_exh,
-    q_full, unbalance, displacement); boost = (onset, full, fade_rpm, fade) rpm;
-    fmep = (f0, f1, f2) Pa; idx = (u_n1, u_n2, u_t1, u_t2, phi_L); mr = M r (ndof,).
-    bench = (tA, tB, tC, tcc, wind-up rad/(N m)) or empty: the mean brake torque T_b
-    (:meth:`EngineExcitation.mean_brake_torque`) shifts the angle by ``T_b wind-up``, and
-    coordinate ``ff`` (>= 0) gets the dyno's feed-forward ``-T_b``. The engine map is
-    evaluated once per distinct (omega, load): once per block at constant speed.
-    """
-    lam, big_r, area, p_cc, m_osc = engine[0], engine[1], engine[2], engine[3], engine[4]
-    p_int0, p_wot, p_full, p_exh0, dp_exh = engine[5], engine[6], engine[7], engine[8], engine[9]
-    q_full, unbalance, displacement = engine[10], engine[11], engine[12]
-    onset, full, fade_rpm, fade = boost[0], boost[1], boost[2], boost[3]
-    mask = coef.shape[0] - 1
-    ndof = mr.shape[0]
-    n1, n2, t1, t2, phil = idx[0], idx[1], idx[2], idx[3], idx[4]
-    has_bench = bench.shape[0] > 0
-    prev_om = prev_ld = np.nan
-    p_int = heat = p_exh = friction = centrifugal = brake = 0.0
-    tang0 = tang1 = rad0 = rad1 = tg = rd = ddx = 0.0
-    for k in range(theta.shape[0]):
-        th, om, omd, ld = theta[k], omega[k], omega_dot[k], load[k]
-        if om != prev_om or ld != prev_ld:  # EngineExcitation.operating_point, boost_ratio
-            prev_om, prev_ld = om, ld
-            rpm = om * (30.0 / np.pi)
-            x = min(max((rpm - onset) / (full - onset), 0.0), 1.0)
-            rise = x * x * (3.0 - 2.0 * x)
-            ratio = rise * min(max(1.0 - fade * max(rpm - fade_rpm, 0.0) / 1e3, 0.0), 1.0)
-            rel = (p_wot + (p_full - p_wot) * ratio) / p_full
-            p_int = p_int0 + ld * (rel * p_full - p_int0)
-            heat = ld * q_full * rel
-            p_exh = p_exh0 + ld * dp_exh * rel
-            kk = rpm / 1e3
-            friction = (fmep[0] + fmep[1] * kk + fmep[2] * kk * kk) * (displacement
-                                                                      / (4.0 * np.pi))
-            centrifugal = unbalance * om ** 2
-            if has_bench:
-                brake = p_int * bench[0] + heat * bench[1] + p_exh * bench[2] - bench[3] - friction
-        if has_bench:
-            th = th + brake * bench[4]
-        for cyl in range(2):
-            pin = th - offsets[cyl]
-            u = pin * inv_h
-            uf = np.floor(u)
-            u -= uf
-            c = coef[np.int64(uf) & mask]
-            wb = heat * scale[cyl]
-            k3 = p_int * c[0] + wb * c[4] + p_exh * c[8]
-            k2 = p_int * c[1] + wb * c[5] + p_exh * c[9]
-            k1 = p_int * c[2] + wb * c[6] + p_exh * c[10]
-            k0 = p_int * c[3] + wb * c[7] + p_exh * c[11]
-            p = ((k3 * u + k2) * u + k1) * u + k0
-            if cyl == 0 or not same_pin:  # both pins at theta for the 360 deg twin
-                ang = th if same_pin else pin
-                sn, cs = np.sin(ang), np.cos(ang)
-                sb = lam * sn
-                icb = 1.0 / np.sqrt(1.0 - sb * sb)
-                tg = sn + cs * sb * icb
-                rd = cs - sn * sb * icb
-                ddx = cs + lam * (cs * cs - sn * sn + sb * sb * sn * sn) * (icb * icb * icb)
-            acc = big_r * (ddx * (om * om) + tg * omd)
-            force = (p - p_cc) * area - m_osc * acc
-            if cyl == 0:
-                tang0, rad0 = force * tg, -force * rd
-            else:
-                tang1, rad1 = force * tg, -force * rd
-        row = out[k]
-        for d in range(ndof):
-            row[d] = -(omd * mr[d])
-        row[n1] += rad0 + centrifugal
-        row[n2] += rad1 + centrifugal
-        row[t1] += tang0
-        row[t2] += tang1
-        row[phil] += big_r * (tang0 + tang1) - friction
-        if ff >= 0:
-            row[ff] -= brake
-
-
-@njit(**_JIT)
-def _interpolated(known, cols, rows, lb, s, h):
-    """4-point Lagrange interpolation of columns ``cols`` of ``known`` (samples) at the
-    grid rows' positions ``(r - lb) / s + h - 1``, clamped at both ends: (rows, len(cols))."""
-    y = np.zeros((rows, cols.shape[0]))
-    last = known.shape[0] - 4
-    sixth = 1.0 / 6.0
-    for r in range(rows):
-        pos = (r - lb) / s + (h - 1)
-        i = min(max(np.int64(np.floor(pos)) - 1, 0), last)
-        x = pos - i
-        x1, x2, x3 = x - 1.0, x - 2.0, x - 3.0
-        w0 = -(x1 * x2 * x3) * sixth
-        w1 = 0.5 * (x * x2 * x3)
-        w2 = -0.5 * (x * x1 * x3)
-        w3 = x * x1 * x2 * sixth
-        for a in range(cols.shape[0]):
-            c = cols[a]
-            y[r, a] = (w0 * known[i, c] + w1 * known[i + 1, c] + w2 * known[i + 2, c]
-                       + w3 * known[i + 3, c])
-    return y
-
-
-@njit(**_JIT)
-def speed_residual(known_q, known_qd, omega, omega_s, s, lb, h, g, gcols, kc, kcols, out):
-    """The frozen-speed residual ``-(Omega - Omega_s) G q' + (Omega^2 - Omega_s^2) Kc q``
-    on the load grid, into ``out`` (rows, ndof).
-
-    known_q, known_qd (H + N, ndof): the H samples before the segment, then its first
-    pass; omega (rows,) rad/s; grid row r sits at sample ``(r - lb) / s`` of the segment,
-    where q and q' come from 4-point Lagrange interpolation (clamped at both ends) of the
-    known samples; gcols, kcols: the nonzero columns of g, kc (ndof, ndof).
-    """
-    rows, ndof = out.shape
-    yd = _interpolated(known_qd, gcols, rows, lb, s, h)
-    y = _interpolated(known_q, kcols, rows, lb, s, h)
-    for r in range(rows):
-        om = omega[r]
-        f1 = -(om - omega_s)
-        f2 = om * om - omega_s * omega_s
-        for d in range(ndof):
-            acc = 0.0
-            for a in range(gcols.shape[0]):
-                acc += g[d, gcols[a]] * yd[r, a]
-            acc2 = 0.0
-            for a in range(kcols.shape[0]):
-                acc2 += kc[d, kcols[a]] * y[r, a]
-            out[r, d] = f1 * acc + f2 * acc2
-
-
-@njit(**_JIT)
-def _ramp_at(x0, target, rate, tau):
-    """(value, derivative, integral) at tau >= 0 of the rate-limited ramp from x0 toward
-    target (:func:`crank_sim.simulation._ramp`)."""
-    delta = target - x0
-    if delta == 0.0:
-        return x0, 0.0, x0 * tau
-    t_end = abs(delta) / rate if rate > 0 else 0.0
-    slope = np.sign(delta) * rate
-    tc = min(tau, t_end)
-    return (x0 + slope * tc, slope if tau < t_end else 0.0,
-            x0 * tau + slope * (0.5 * tc * tc + tc * (tau - tc)))
-
-
-@njit(**_JIT)
-def _wrap(x, cycle):
-    """``x % cycle`` (> 0): ``x - j cycle``, j = floor(x / cycle), then one correction (a
-    multiple of ulp(cycle) below it: exact when the product-difference is fused, as fmod)."""
-    r = x - np.floor(x / cycle) * cycle
-    if r < 0.0:
-        r += cycle
-    elif r >= cycle:
-        r -= cycle
-    return r
-
-
-@njit(**_JIT)
-def kinematics(theta0, w0, target, rate, l0, load_target, load_rate, grid_rate, cycle, theta,
-               omega, omega_dot, load):
-    """Nominal kinematics at the next load-grid points ``tau = (i + 1) / grid_rate`` s,
-    into theta (rad, mod ``cycle``), omega (rad/s), omega_dot (rad/s^2) and load (N,):
-    speed and load ramp from w0, l0 toward their targets at their rate limits."""
-    if w0 == target and l0 == load_target:  # holding: the common case, vectorised
-        for i in range(theta.shape[0]):
-            theta[i] = _wrap(theta0 + w0 * ((i + 1) / grid_rate), cycle)
-            omega[i] = w0
-            omega_dot[i] = 0.0
-            load[i] = l0
-        return
-    for i in range(theta.shape[0]):
-        tau = (i + 1) / grid_rate
-        omega[i], omega_dot[i], angle = _ramp_at(w0, target, rate, tau)
-        theta[i] = _wrap(theta0 + angle, cycle)
-        load[i] = _ramp_at(l0, load_target, load_rate, tau)[0]
 
 
 def warm_up() -> None:

@@ -1,17 +1,23 @@
 """Compiled inner loops (numba) of the integrator and the excitation, numpy as the reference.
 
-Two kernels, each the same arithmetic as the numpy code it replaces (agreement to
-rounding, ~1e-15 relative; test_kernels checks 1e-12 end to end):
+Each kernel is the same arithmetic as the numpy code it replaces (agreement to rounding,
+~1e-15 relative; test_kernels checks 1e-12 end to end):
 
 - :func:`modal_step`: the modal recursion of :class:`crank_sim.integrator.BlockIntegrator`
   in real arithmetic on (re, im) pairs: project each load-grid row onto the modes
   (``V^-1 B``), the hold's FIR over the grid rows of each step (taps
   ``g_j(lambda)``), the pole recursion ``z <- exp(lambda h) z + w`` and the output
-  reconstruction ``x = Re(V diag(weight) z)`` (projection and output as two matrix
-  products, the FIR and the poles in one loop over the steps).
-- :func:`generalised_loads`: the excitation table lookup (periodic cubic splines of the
-  three unit pressure traces), the slider-crank kinematics, the pin forces and their
-  assembly into the generalised load Q (:meth:`crank_sim.simulation.Simulator.loads`).
+  reconstruction ``x = Re(V diag(weight) z)`` (projection and output as matrix products
+  per 512 steps; the FIR mode by mode, vectorised over 128-step chunks; the poles four
+  modes at a time).
+- :func:`generalised_loads`: the engine map and mean brake torque (the bench's wind-up and
+  feed-forward), the excitation table lookup (periodic cubic splines of the three unit
+  pressure traces), the slider-crank kinematics, the pin forces and their assembly into
+  the generalised load Q (:meth:`crank_sim.simulation.Simulator.loads`).
+- :func:`kinematics`: angle, speed, acceleration and load on the load grid
+  (``Simulator._future``); :func:`speed_residual`: the frozen-speed residual of a ramp's
+  correction pass (``Simulator._speed_residual``); :func:`add_free_response`: the free
+  response added to a parallel chunk.
 
 The kernel in use is chosen at run time by ``CRANK_SIM_KERNEL=numpy|numba`` (default
 numba). Kernels compile at first use (``cache=True``: later processes load the machine
