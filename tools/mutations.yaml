@@ -218,8 +218,8 @@
   why: "radial pin force positive inward (gas pressure pulls the pin out)"
 
 - id: kernel-crank2-tangential-from-crank1
-  file: crank_sim/solver/_numba_kernels.py
-  old: "        out[k, t2] += tang[1]"
-  new: "        out[k, t2] += tang[0]"
+  file: crank_sim/solver/_numba_loads.py
+  old: "        row[t2] += f1 * tg1"
+  new: "        row[t2] += f0 * tg0"
   tests: [test/test_model_asymmetric.py]
   why: "the compiled load kernel (the default path) maps crank 1's tangential force to u_t2"
