@@ -432,6 +432,7 @@ VARIANTS = (
     ("bytes   thread, monitor 1k", _NEW, {"monitor_rate": 1000.0}),
     ("messages timer, monitor off", _OLD, {"monitor_rate": 0.0}),
     ("bytes   thread, monitor off", _NEW, {"monitor_rate": 0.0}),
+    ("  same, no bench streams", _NEW, {"monitor_rate": 0.0, "bench_streams": False}),
 )
 
 
