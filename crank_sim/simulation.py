@@ -116,7 +116,8 @@ def _ramp(x0: float, target: float, rate: float, tau: np.ndarray):
     t_end = abs(delta) / rate if rate > 0 else 0.0
     slope = np.sign(delta) * rate
     tc = np.minimum(tau, t_end)
-    value = x0 + slope * tc
+    # the target exactly once reached: x0 + slope t_end may round past it (a load below 0)
+    value = np.where(tau >= t_end, target, x0 + slope * tc)
     deriv = np.where(tau < t_end, slope, 0.0)
     integral = x0 * tau + slope * (0.5 * tc**2 + tc * (tau - tc))
     return value, deriv, integral

@@ -164,7 +164,8 @@ def _ramp_at(x0, target, rate, tau):
     t_end = abs(delta) / rate if rate > 0 else 0.0
     slope = np.sign(delta) * rate
     tc = min(tau, t_end)
-    return (x0 + slope * tc, slope if tau < t_end else 0.0,
+    # the target exactly once reached: x0 + slope t_end may round past it (a load of -1e-323)
+    return (target if tau >= t_end else x0 + slope * tc, slope if tau < t_end else 0.0,
             x0 * tau + slope * (0.5 * tc * tc + tc * (tau - tc)))
 
 
