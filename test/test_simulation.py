@@ -176,16 +176,17 @@ def test_combustion_happens_where_the_crank_actually_is(load):
     assert np.degrees(brake[0] / P["k_d"]) > 5.0  # the wind-up the reference carries
 
 
+@pytest.mark.parametrize("block", [97, 200])
 @pytest.mark.parametrize("start, target", [((2500.0, 0.4), (1200.0, 0.0)),
                                            ((1000.0, 0.0), (4321.0, 1.0)),
                                            ((3000.0, 0.7), (2999.0, 0.3))])
-def test_ramps_end_exactly_on_their_targets_and_never_overshoot(start, target):
+def test_ramps_end_exactly_on_their_targets_and_never_overshoot(start, target, block):
     """A load of -1e-323 (the end of a ramp rounded past 0) is outside [0, 1]."""
     sim = Simulator(Parameters().updated({"speed_rpm": start[0], "load": start[1]}))
     sim.set_commands(speed_rpm=target[0], load=target[1])
     rpm, load = [], []
-    for _ in range(62):  # 0.3 s: past the end of the load ramps (5 /s)
-        b = sim.advance(97)
+    for _ in range(6000 // block):  # 0.3 s: past the end of the load ramps (5 /s)
+        b = sim.advance(block)
         rpm.append(b.rpm)
         load.append(b.load)
     rpm, load = np.concatenate(rpm), np.concatenate(load)
