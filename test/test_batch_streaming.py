@@ -106,8 +106,10 @@ def _cli(tmp_path: Path, out: str, budget_mb: float | None, duration: float = 1.
     env = {k: v for k, v in os.environ.items() if k != "CRANK_SIM_MAX_MEMORY_MB"}
     if budget_mb is not None:
         env["CRANK_SIM_MAX_MEMORY_MB"] = str(budget_mb)
-    code = ("import resource, sys; from crank_sim.cli import main; rc = main(sys.argv[1:]); "
-            "print('MAXRSS', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(rc)")
+    # VmHWM: this process's own peak (ru_maxrss would carry the forking pytest's size)
+    code = ("import sys; from crank_sim.cli import main; rc = main(sys.argv[1:]); "
+            "print('VMHWM', [ln.split()[1] for ln in open('/proc/self/status') "
+            "if ln.startswith('VmHWM:')][0]); sys.exit(rc)")
     res = subprocess.run([sys.executable, "-c", code, "simulate", "--duration", str(duration),
                           "--rpm", "3000", "--out", out, "--json", "--quiet", "--force"],
                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
