@@ -319,7 +319,8 @@ def bench(seconds: float, domain: int) -> int:
     print(f"  total {cpu:6.2%} of one core   (user {user:.2%}, sys {sys_:.2%})")
     per_block = 1e3 * probe.advance_cpu / max(1, len(win_blocks))
     print(f"    Simulator.advance   {adv:6.2%}   ({per_block:.3f} ms CPU per block)")
-    print(f"    block publishing    {pub:6.2%}   (2 topics: to message + rclpy publish)")
+    print(f"    block publishing    {pub:6.2%}   (_publish_block: both streams, the bench streams "
+          "with their computation, the JointState monitor)")
     print(f"    rest                {cpu - adv - pub:6.2%}   (executor, timers, status, "
           "diagnostics, DDS threads)")
     rates_text = "/".join(f"{r:g}" for r in rates)

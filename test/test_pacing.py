@@ -156,7 +156,7 @@ def test_an_exception_in_a_tick_ends_the_thread_loudly(ros_domain, monkeypatch):
         rig.node.sim.advance = broken
         assert rig.spin_until(lambda: rig.node.failure is not None)
         assert "RuntimeError: integrator exploded" in rig.node.failure
-        assert not rig.node._pacing.alive
+        assert rig.spin_until(lambda: not rig.node._pacing.alive, timeout=5)  # it ended
     finally:
         rig.close()
 
