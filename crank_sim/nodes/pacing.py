@@ -2,11 +2,12 @@
 
 A 100 Hz ROS timer costs the executor a wake-up, a ready-queue round trip and
 a Python callback dispatch per tick; a plain thread that sleeps on the steady
-clock until the next period costs less than half of that (idle, measured on
-the 2-core bench box: a 100 Hz no-op ``EventsExecutor`` timer 0.8-1.4 % of a
-core, the thread 0.5-0.7 %; with the ``SingleThreadedExecutor`` 2.4-3.6 %
-against 0.9-1.7 %). The executor then serves only commands, parameters and
-the other nodes. ``CRANK_SIM_PACING=timer`` selects the ROS timer instead.
+clock until the next period costs about half of that (idle, measured on the
+2-core bench box by ``bench/bench_simulator_node.py``: a 100 Hz no-op
+``EventsExecutor`` timer 0.8-1.8 % of a core, the thread 0.55-1.0 %; with the
+``SingleThreadedExecutor`` 2.4-3.6 % against 0.9-1.7 %). The executor then
+serves only commands, parameters and the other nodes.
+``CRANK_SIM_PACING=timer`` selects the ROS timer instead.
 
 The thread keeps the timer's schedule: wake-ups on a fixed phase, one period
 apart; a tick that overruns skips the wake-ups it missed (the sample pacer
