@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from crank_sim.solver._jit import JIT
+from crank_sim.solver._jit import EXACT, JIT
 
 
 @njit(**JIT)
@@ -154,10 +154,10 @@ def speed_residual(known_q, known_qd, omega, omega_s, s, lb, h, g, gcols, kc, kc
             out[r, d] = f1 * acc + f2 * acc2
 
 
-@njit(**JIT)
+@njit(**EXACT)
 def _ramp_at(x0, target, rate, tau):
     """(value, derivative, integral) at tau >= 0 of the rate-limited ramp from x0 toward
-    target (:func:`crank_sim.simulation._ramp`)."""
+    target: :func:`crank_sim.simulation._ramp`, rounded the same way."""
     delta = target - x0
     if delta == 0.0:
         return x0, 0.0, x0 * tau
@@ -169,11 +169,22 @@ def _ramp_at(x0, target, rate, tau):
             x0 * tau + slope * (0.5 * tc * tc + tc * (tau - tc)))
 
 
-@njit(**JIT)
+@njit(**EXACT)
 def _wrap(x, cycle):
-    """``x % cycle`` (> 0): ``x - j cycle``, j = floor(x / cycle), then one correction (a
-    multiple of ulp(cycle) below it: exact when the product-difference is fused, as fmod)."""
-    r = x - np.floor(x / cycle) * cycle
+    """``x % cycle`` (cycle > 0) as numpy rounds it: ``x - j cycle`` for j = floor(x / cycle)
+    with the product exact (Dekker's two-product), then one correction by cycle."""
+    if 0.0 <= x < cycle:
+        return x
+    j = np.floor(x / cycle)
+    t = 134217729.0 * j  # 2^27 + 1: split j and cycle into 26-bit halves
+    jh = t - (t - j)
+    jl = j - jh
+    t = 134217729.0 * cycle
+    ch = t - (t - cycle)
+    cl = cycle - ch
+    p = j * cycle
+    e = ((jh * ch - p) + jh * cl + jl * ch) + jl * cl  # j cycle = p + e exactly
+    r = (x - p) - e
     if r < 0.0:
         r += cycle
     elif r >= cycle:
@@ -181,12 +192,13 @@ def _wrap(x, cycle):
     return r
 
 
-@njit(**JIT)
+@njit(**EXACT)
 def kinematics(theta0, w0, target, rate, l0, load_target, load_rate, grid_rate, cycle, theta,
                omega, omega_dot, load):
     """Nominal kinematics at the next load-grid points ``tau = (i + 1) / grid_rate`` s,
     into theta (rad, mod ``cycle``), omega (rad/s), omega_dot (rad/s^2) and load (N,):
-    speed and load ramp from w0, l0 toward their targets at their rate limits."""
+    speed and load ramp from w0, l0 toward their targets at their rate limits; bit for bit
+    the numpy ``Simulator._future``."""
     if w0 == target and l0 == load_target:  # holding: the common case, vectorised
         for i in range(theta.shape[0]):
             theta[i] = _wrap(theta0 + w0 * ((i + 1) / grid_rate), cycle)
