@@ -372,8 +372,12 @@ class Simulator:
         """Torque and main-bearing force rows (t first) of a block: topic -> (N, C)."""
         from crank_sim.physics.outputs import bench_streams
 
+        feedforward = self._bench is not None and self._bench[1] is not None
+        if kernels.compiled() is not None:
+            return kernels.bench_streams(self.excitation, self.model, self.params, block,
+                                         feedforward, self._unbalance)
         ff = 0.0
-        if self._bench is not None and self._bench[1] is not None:
+        if feedforward:
             ff = self.excitation.mean_brake_torque(block.rpm, block.load)
         return bench_streams(self.model, self.params, block.t, block.q, block.qd, block.theta,
                              ff)

@@ -137,3 +137,25 @@ def test_ramps_stay_serial():
         a = simulate(params, 0.5, sweep=(1500.0, 2500.0), block_samples=1024)
         b = simulate(params, 0.5, sweep=(1500.0, 2500.0), block_samples=1024, workers=2)
     assert np.array_equal(a.q, b.q) and np.array_equal(a.qd, b.qd)
+
+
+@pytest.mark.parametrize("overrides", [{}, {"boundary": "driveline"}, {"boundary": "free"},
+                                       {"coupling": False}, {"dyno_feedforward": False},
+                                       {"cylinder2_offset": 180.0}, {"k_t1th": 3e5}])
+def test_bench_streams_agree(overrides):
+    """The compiled torques and bearing forces = physics.outputs.bench_streams (numpy) on
+    the same blocks, through a speed and load ramp; each column to 1e-12 of its peak."""
+    p = Parameters().updated({"speed_rpm": 2500.0, "load": 0.7, **overrides})
+    sim = Simulator(p)
+    sim.set_commands(speed_rpm=4000.0, load=0.2)
+    for _ in range(25):
+        block = sim.advance(200)
+        with kernels.using("numba"):
+            got = sim.bench_streams(block)
+        with kernels.using("numpy"):
+            ref = sim.bench_streams(block)
+        assert set(got) == set(ref)
+        for topic, rows in ref.items():
+            assert got[topic].shape == rows.shape
+            scale = np.abs(rows).max(axis=0)
+            assert np.all(np.abs(got[topic] - rows) <= 1e-12 * scale), topic

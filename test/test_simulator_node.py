@@ -124,10 +124,12 @@ def test_speed_command_ramps_and_takes_effect_within_one_block(rig):
     published = node.published_blocks
     assert rig.spin_until(lambda: node.published_blocks > published)
     rate = node.params["max_speed_rate"]  # rpm/s
-    blocks_since = node.published_blocks - published
+    with node._lock:  # one snapshot: the pacing thread ticks (advance, publish) under it
+        blocks_since = node.published_blocks - published
+        speed = node.sim.speed_rpm
     # rising after one block, and never faster than the rate limit
-    assert node.sim.speed_rpm > 1000.0
-    assert node.sim.speed_rpm <= 1000.0 + rate * 0.01 * blocks_since + 1e-6
+    assert speed > 1000.0
+    assert speed <= 1000.0 + rate * 0.01 * blocks_since + 1e-6
     assert rig.spin_until(lambda: node.sim.speed_rpm >= 1100.0, timeout=5)
 
 

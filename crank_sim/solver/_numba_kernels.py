@@ -12,6 +12,7 @@ from numba import njit
 
 from crank_sim.solver._jit import JIT as _JIT
 from crank_sim.solver._numba_loads import generalised_loads, kinematics, speed_residual
+from crank_sim.solver._numba_outputs import bench_rows
 
 #: Steps per chunk of the modal FIR and recursion (its phase rows, 2 x 2 nm x 130, and
 #: modal inputs, 2 nm x 128, stay in the L1 cache) and per chunk of the two matrix products
@@ -181,6 +182,11 @@ def warm_up() -> None:
         generalised_loads(one, one, one, one, np.zeros((4, 12)), f(1.0), np.zeros(2), one,
                           True, np.ones(13), np.array([0.0, 1.0, 2.0, 0.0]), np.zeros(3),
                           bench, ff, np.zeros(5), np.arange(5, dtype=np.int64), q)
+    q8 = np.zeros((2, 8))
+    bench_rows(one, q8, q8, one, one, one, 0, np.arange(5, dtype=np.int64), np.ones(7),
+               np.zeros((4, 8)), np.zeros((4, 8)), np.zeros(2), np.ones(13),
+               np.array([0.0, 1.0, 2.0, 0.0]), np.zeros(3), np.zeros(4), np.empty((2, 4)),
+               np.empty((2, 7)))
 
 
 @njit(**_JIT)
@@ -218,4 +224,5 @@ def add_free_response(polr, poli, z0r, z0i, outm, out, tol):
 
 
 #: The kernels (warm_up compiles each; their ``stats`` tell a compile from a cache load).
-KERNELS = (modal_step, generalised_loads, add_free_response, speed_residual, kinematics)
+KERNELS = (modal_step, generalised_loads, add_free_response, speed_residual, kinematics,
+           bench_rows)

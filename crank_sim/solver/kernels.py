@@ -248,3 +248,55 @@ def kinematics(theta0: float, w0: float, target: float, rate: float, l0: float,
                           float(load_target), float(load_rate), float(grid_rate), float(cycle),
                           *out)
     return out[0], out[1], out[2], out[3]
+
+
+def bench_streams(exc, model, p, block, feedforward: bool, unbalance: float
+                  ) -> dict[str, np.ndarray]:
+    """The torque and main-bearing force rows of ``block`` (topic -> (N, C), ``t`` first),
+    compiled (:func:`crank_sim.physics.outputs.bench_streams` in numpy).
+
+    Args:
+        exc: the :class:`crank_sim.excitation.EngineExcitation` (engine map, feed-forward).
+        model: the assembled :class:`crank_sim.model.CrankModel`; p: its Parameters.
+        block: a :class:`crank_sim.simulation.Block` (q, qd (N, ndof) float64).
+        feedforward: add the dyno's torque feed-forward (the mean brake torque).
+        unbalance: net unbalance per crank, kg m (as for :func:`generalised_loads`, whose
+            cached engine arrays this shares).
+    """
+    from crank_sim.streams import BENCH_COLUMNS, DYNO_DOF, TOPIC_BEARING_FORCES, TOPIC_TORQUES
+
+    mod = compiled()
+    arr = exc._kernel_arrays(unbalance)
+    cached = arr.get("bench")
+    # held with the model and parameters they come from (so neither id can be reused)
+    consts = cached[2] if cached and cached[0] is model and cached[1] is p else None
+    if consts is None:
+        i = model.index
+        rows = [i(d) for d in ("u_n1", "u_t1", "u_n2", "u_t2")]
+        coupled = model.coupling
+        kind = {"dyno": 0, "driveline": 1}.get(model.boundary, 2)
+        consts = {
+            "kind": kind,
+            "idx": np.array([i("phi_L"), i("phi_P"), i("u_t1"), i("u_t2"),
+                             i(DYNO_DOF) if kind == 0 else -1], dtype=np.int64),
+            "gains": np.array([p["k_d"], p["c_d"], p["dyno_ki"], p["dyno_kp"], p["k_thth"],
+                               p["k_t1th"] if coupled else 0.0,
+                               p["k_t2th"] if coupled else 0.0], dtype=float),
+            "krows": np.ascontiguousarray(model.K[rows], dtype=float),
+            "crows": np.ascontiguousarray(model.C[rows], dtype=float),
+            "offsets": np.radians([0.0, float(p["cylinder2_offset"])])}
+        arr["bench"] = (model, p, consts)
+    if "trace" not in arr:
+        exc.mean_brake_torque(1000.0, 0.0)  # computes the unit traces' mean torques
+        arr["trace"] = np.array(exc._trace_torques, dtype=float)
+    n = len(block.rpm)
+    torques = np.empty((n, len(BENCH_COLUMNS[TOPIC_TORQUES])))
+    bearings = np.empty((n, len(BENCH_COLUMNS[TOPIC_BEARING_FORCES])))
+    c = np.ascontiguousarray
+    f64 = np.float64
+    mod.bench_rows(c(block.t, dtype=f64), c(block.q, dtype=f64), c(block.qd, dtype=f64),
+                   c(block.theta, dtype=f64), c(block.rpm, dtype=f64), c(block.load, dtype=f64),
+                   consts["kind"], consts["idx"], consts["gains"], consts["krows"],
+                   consts["crows"], consts["offsets"], arr["engine"], arr["boost"], arr["fmep"],
+                   arr["trace"] if feedforward else np.zeros(0), torques, bearings)
+    return {TOPIC_TORQUES: torques, TOPIC_BEARING_FORCES: bearings}
