@@ -321,8 +321,17 @@ class SimulatorNode(Node):
         super().destroy_node()
 
     def _clock_ns(self) -> int:
-        """Now on the clock the stream follows (own simulated clock or the node clock)."""
-        return self._sim_clock_ns if self._own_clock else self.get_clock().now().nanoseconds
+        """Now on the clock the stream follows (own simulated clock or the node clock).
+
+        Without ``use_sim_time`` the node clock is the system clock (rcl reads
+        CLOCK_REALTIME, as ``time.time_ns`` does) and is read directly: ~20 us less per
+        tick than ``get_clock().now()`` (a Time object and an rcl call).
+        """
+        if self._own_clock:
+            return self._sim_clock_ns
+        if self._sim_time:
+            return self.get_clock().now().nanoseconds
+        return time.time_ns()
 
     def _run_blocks(self, count: int) -> None:
         for _ in range(count):
