@@ -99,16 +99,18 @@ def _collect(domain, seconds, settle=2.0):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
+    from std_msgs.msg import Float64MultiArray, Int64
 
-    from crank_sim.nodes.messages import msg_to_block
+    from crank_sim.nodes.messages import LATCHED_QOS, msg_to_block
 
     qos = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx, domain_id=domain)
-    got = {"js": [], "angular": [], "transverse": []}
+    got = {"js": [], "angular": [], "transverse": [], "epoch": []}
     try:
         node = rclpy.create_node("monitor_probe", context=ctx)
+        node.create_subscription(Int64, "/crank/time_reference",
+                                 lambda m: got["epoch"].append(m.data), LATCHED_QOS)
         node.create_subscription(JointState, "/crank/joint_states",
                                  lambda m: got["js"].append((time.monotonic(), m)), qos)
         for key in ("angular", "transverse"):
@@ -121,8 +123,9 @@ def _collect(domain, seconds, settle=2.0):
             ex.spin_once(timeout_sec=0.05)
         assert got["js"], "no joint_states within 60 s"
         stop = time.monotonic() + settle + seconds
-        while time.monotonic() < stop:
+        while time.monotonic() < stop or not got["epoch"] and time.monotonic() < end:
             ex.spin_once(timeout_sec=0.01)
+        assert got["epoch"], "no time_reference"
         ex.shutdown()
         node.destroy_node()
     finally:
@@ -169,8 +172,11 @@ def test_joint_states_across_processes(ros_domain):
         dec = Decimator(FS, int(round(FS / rate)))
         idx, y = dec.process(int(n[0]), data[:, 1:])
         idx, y = idx[idx >= n[0] + len(dec.taps)], y[idx >= n[0] + len(dec.taps)]  # warm
-        # the epoch (whole seconds) is the same for every sample: take it from one
-        epoch = stamps[0] - (stamps[0] % 10**9)
+        # the stream epoch (latched on time_reference): the whole second of the first
+        # received stamp is not it once that message comes a second or more after the start
+        # (a slow discovery); samples a whole second apart then nearly agree at 3000 rpm
+        # (25 engine cycles per second) and only the decaying start transient differs
+        epoch = got["epoch"][-1]
         t_js = (stamps - epoch) / 1e9
         t_dec = idx / FS
         common, i_js, i_dec = np.intersect1d(np.round(t_js, 9), np.round(t_dec, 9),
