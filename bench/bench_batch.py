@@ -197,16 +197,22 @@ def section_e(duration: float, repeats: int) -> None:
                               ("q, qd float32 only", n * 4 * 16 + n * 8)):
             data = np.ones(nbytes // 8)
             walls = []
-            for _ in range(repeats):
-                path = Path(tmp) / "w.bin"
-                t0 = time.perf_counter()
+            for r in range(repeats):  # new files, none deleted before the end: fresh pages,
+                path = Path(tmp) / f"w{r}.bin"  # as the CLI's (a freed file's pages are
+                t0 = time.perf_counter()  # reused much faster)
                 with open(path, "wb") as fh:
                     fh.write(data.data)
                 walls.append(time.perf_counter() - t0)
-                path.unlink()
+            for r in range(repeats):
+                (Path(tmp) / f"w{r}.bin").unlink()
             wall = statistics.median(walls)
             print(f"   write {label:32s} {nbytes / 1e6:5.0f} MB in {wall:.3f} s "
-                  f"({nbytes / 1e6 / wall:.0f} MB/s, page cache)")
+                  f"({nbytes / 1e6 / wall:.0f} MB/s into fresh page cache)")
+        fresh = np.empty(n * 31)  # the default run's arrays: first touch of new memory
+        t0 = time.perf_counter()
+        fresh[:] = 1.0
+        print(f"   first touch of the run's {fresh.nbytes / 1e6:.0f} MB of result arrays "
+              f"{time.perf_counter() - t0:.3f} s (page faults)")
 
 
 def _best_ns(fn, per: int, reps: int = 20, rounds: int = 7) -> float:
