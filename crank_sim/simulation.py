@@ -50,6 +50,10 @@ SPEED_STEP_RPM = 50.0
 #: Shortest segment, s: bounds the re-discretisations (~0.4 ms each) per block on
 #: very steep ramps (> 25000 rpm/s), where the speed step then grows beyond 50 rpm.
 MIN_SEGMENT_S = 2e-3
+#: Discretisations kept (least recently used dropped; ~0.35 ms to make one): 48 grid speeds
+#: of SPEED_STEP_RPM hold a 2400 rpm band, so a bench stepping between two speeds (or a
+#: profile repeating its ramps) re-discretises only on its first pass.
+INTEGRATOR_CACHE = 48
 #: Parameters the engine excitation depends on (geometry, thermodynamics, misfire).
 EXCITATION_KEYS = tuple(s.name for s in PARAMETERS if s.group in ("engine", "fault")) + ("R",)
 CYCLE = 4.0 * np.pi  # one four-stroke cycle, rad
@@ -200,15 +204,15 @@ class Simulator:
     def _integrator_at(self, omega: float) -> BlockIntegrator:
         """The discretisation at speed omega (rad/s); one for all speeds without speed terms."""
         key = float(omega) if self.model.speed_dependent else 0.0
-        integ = self._integrators.get(key)
+        integ = self._integrators.pop(key, None)
         if integ is None:
             mats = self.matrices(key)
             if self._P is not None:
                 mats = [self._P.T @ x @ self._P for x in mats]
             integ = BlockIntegrator(*mats, self.fs, self.hold)
-            if len(self._integrators) >= 16:  # a ramp visits each speed once
+            if len(self._integrators) >= INTEGRATOR_CACHE:  # least recently used goes
                 self._integrators.pop(next(iter(self._integrators)))
-            self._integrators[key] = integ
+        self._integrators[key] = integ  # most recently used last
         return integ
 
     def _use_integrator(self, omega: float) -> None:

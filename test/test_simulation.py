@@ -193,3 +193,26 @@ def test_ramps_end_exactly_on_their_targets_and_never_overshoot(start, target, b
     assert sim.load == target[1] and load[-1] == target[1]
     for x, (a, b) in ((load, (start[1], target[1])), (rpm, (start[0], target[0]))):
         assert x.min() >= min(a, b) and x.max() <= max(a, b)
+
+
+def test_repeated_ramps_reuse_their_discretisations(monkeypatch):
+    """A bench stepping 1000 <-> 2000 rpm makes each grid speed's discretisation once."""
+    import crank_sim.simulation as simulation
+
+    made = []
+    real = simulation.BlockIntegrator
+
+    def counting(*args, **kwargs):
+        made.append(1)
+        return real(*args, **kwargs)
+
+    sim = Simulator(Parameters().updated({"speed_rpm": 1000.0}))
+    monkeypatch.setattr(simulation, "BlockIntegrator", counting)
+    counts = []
+    for target in (2000.0, 1000.0, 2000.0, 1000.0):
+        sim.set_commands(speed_rpm=target)
+        while sim.speed_rpm != target:
+            sim.advance(200)
+        counts.append(len(made))
+    assert counts[0] > 10  # the first pass builds the band's grid speeds
+    assert counts[-1] == counts[1]  # later passes build none
