@@ -41,17 +41,24 @@ import numpy as np
 KERNEL_ENV = "CRANK_SIM_KERNEL"
 KERNELS = ("numpy", "numba")
 
-_state = {"choice": None, "compiled": None, "warned": False}
+_state = {"choice": None, "compiled": None, "warned": False, "env": None}
 
 
 def requested() -> str:
-    """The kernel asked for: :func:`use` if set, else $CRANK_SIM_KERNEL, else ``numba``."""
+    """The kernel asked for: :func:`use` if set, else $CRANK_SIM_KERNEL, else ``numba``.
+
+    The environment is read once per process (every kernel call asks: six lookups per
+    live block cost 10 % of ``advance(200)``).
+    """
     if _state["choice"] is not None:
         return _state["choice"]
-    value = os.environ.get(KERNEL_ENV, "numba").strip().lower() or "numba"
-    if value not in KERNELS:
-        _warn_once(f"{KERNEL_ENV}={value!r} is not one of {', '.join(KERNELS)}; using numba")
-        value = "numba"
+    value = _state["env"]
+    if value is None:
+        value = os.environ.get(KERNEL_ENV, "numba").strip().lower() or "numba"
+        if value not in KERNELS:
+            _warn_once(f"{KERNEL_ENV}={value!r} is not one of {', '.join(KERNELS)}; using numba")
+            value = "numba"
+        _state["env"] = value
     return value
 
 
