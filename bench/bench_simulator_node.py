@@ -233,13 +233,14 @@ def bench(seconds: float, domain: int) -> int:
     import rclpy
     from rclpy.context import Context
 
-    from crank_sim.nodes.executors import make_executor
+    from crank_sim.nodes.executors import freeze_startup_heap, make_executor
     from crank_sim.nodes.simulator_node import SimulatorNode
 
     load0 = os.getloadavg()
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = SimulatorNode(context=ctx)
+    freeze_startup_heap()  # as simulator_node's main and crank_sim run do
     probe = Probe(node)
     fs, block = node.fs, node.block_samples
     period = block / fs
@@ -454,6 +455,9 @@ def _run_variant(domain: int, seconds: float, env: dict, overrides: dict) -> dic
         rclpy.init(context=ctx, domain_id=domain)
         node = SimulatorNode(context=ctx, parameter_overrides=[
             Parameter(k, value=v) for k, v in overrides.items()])
+        from crank_sim.nodes.executors import freeze_startup_heap
+
+        freeze_startup_heap()
     finally:
         for k, v in saved.items():
             if v is None:

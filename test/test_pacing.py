@@ -194,3 +194,32 @@ def test_pacing_thread_ticks_until_stopped_and_hands_over_errors():
     assert not q.alive and len(errors) == 1 and isinstance(errors[0], ZeroDivisionError)
     with pytest.raises(ValueError):
         pacing.PacingThread(0.0, bad, errors.append)
+
+
+def test_start_up_heap_is_frozen_out_of_the_cyclic_gc():
+    """freeze_startup_heap: what lives after start-up is exempt from later collections
+    (a full collection over numba's ~160 000 objects stalled a tick for 45-85 ms), and new
+    garbage is still collected."""
+    import gc
+
+    from crank_sim.nodes.executors import freeze_startup_heap
+
+    class Cycle:
+        pass
+
+    gc.unfreeze()
+    try:
+        keep = Cycle()
+        keep.me = keep  # a live cycle from "start-up"
+        frozen = freeze_startup_heap()
+        assert frozen == gc.get_freeze_count() > 1000
+        assert not gc.is_finalized(keep) and keep.me is keep
+        later = Cycle()
+        later.me = later
+        tracked = len(gc.get_objects(generation=0))
+        del later
+        assert gc.collect() >= 1  # the new cycle is found (the frozen ones are not walked)
+        assert len(gc.get_objects()) < frozen  # only what came after the freeze is tracked
+        assert tracked > 0
+    finally:
+        gc.unfreeze()

@@ -97,6 +97,7 @@ def _run(args: argparse.Namespace, params, stop) -> int:
         RosSession,
         create_quietly,
         first_line,
+        freeze_startup_heap,
         make_executor,
         node_error_text,
         rcl_error,
@@ -143,6 +144,7 @@ def _run(args: argparse.Namespace, params, stop) -> int:
         for node in nodes:
             if node is not spectrum:
                 executor.add_node(node)
+        freeze_startup_heap()  # no 50 ms full collections in the ticks (see there)
         if spectrum is not None:
             spectrum_exec = make_executor(context=ctx)
             spectrum_exec.add_node(spectrum)

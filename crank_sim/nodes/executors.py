@@ -23,6 +23,7 @@ where ``rclpy.init`` returns None instead of a context manager.)
 
 from __future__ import annotations
 
+import gc
 import os
 import sys
 import threading
@@ -218,6 +219,21 @@ def node_help(name: str, make_node) -> str:
     )
 
 
+def freeze_startup_heap() -> int:
+    """Collect once, then exempt everything alive after start-up from the cyclic GC.
+
+    numba, llvmlite and rclpy leave ~160 000 long-lived objects on the heap; every full
+    collection walks them all, 45-85 ms of one tick on this box (the simulator's stream
+    then stalls for 5-8 blocks). ``gc.freeze()`` moves them to the permanent generation,
+    so later collections see only what the running node allocates (the longest tick fell
+    from 46-83 ms to 2.5-4 ms). Call it once the node is built (imports and kernels
+    loaded). Returns the number of objects frozen.
+    """
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
+
+
 def node_main(name: str, make_node, args: list[str] | None = None, kind: str | None = None,
               user_errors: tuple[type[BaseException], ...] = ()) -> int:
     """The console-script ``main`` of a node: init, spin until SIGINT/SIGTERM, clean up.
@@ -256,6 +272,7 @@ def node_main(name: str, make_node, args: list[str] | None = None, kind: str | N
             kind = kind or getattr(node, "executor_kind", None)
             executor = make_executor(context=session.context, kind=kind)
             executor.add_node(node)
+            freeze_startup_heap()
 
             def failed() -> None:  # a node that cannot go on (the recorder's disk is full)
                 if getattr(node, "failure", None) is not None and not session.stop:
