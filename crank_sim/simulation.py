@@ -374,12 +374,12 @@ class Simulator:
 
     def bench_streams(self, block: Block) -> dict[str, np.ndarray]:
         """Torque and main-bearing force rows (t first) of a block: topic -> (N, C)."""
-        from crank_sim.physics.outputs import bench_streams
-
         feedforward = self._bench is not None and self._bench[1] is not None
         if kernels.compiled() is not None:
             return kernels.bench_streams(self.excitation, self.model, self.params, block,
                                          feedforward, self._unbalance)
+        from crank_sim.physics.outputs import bench_streams
+
         ff = 0.0
         if feedforward:
             ff = self.excitation.mean_brake_torque(block.rpm, block.load)
@@ -574,6 +574,12 @@ class SimulationResult:
         return duration / self.wall_time if self.wall_time > 0 else float("inf")
 
 
+def _sample_bytes(ndof: int, store_Q: bool, itemsize: int, bench_columns: int) -> int:
+    """Bytes per sample of a batch result: ``t``, ``rpm``, ``load``, ``theta`` and the
+    bench streams' columns in float64, ``q``, ``qd`` (and ``Q``) of ``itemsize``."""
+    return 8 * (4 + bench_columns) + itemsize * ndof * (3 if store_Q else 2)
+
+
 def estimate_batch_memory(params: Parameters, duration: float, output: str = "npz",
                           store_Q: bool = True, itemsize: int = 8, bench_columns: int = 0,
                           streamed: bool = False, block_samples: int = 4096) -> int:
@@ -591,7 +597,7 @@ def estimate_batch_memory(params: Parameters, duration: float, output: str = "np
     """
     ndof = assemble(params).ndof
     n = int(round(duration * params["fs"]))
-    per_sample = 8 * (4 + bench_columns) + itemsize * ndof * (3 if store_Q else 2)
+    per_sample = _sample_bytes(ndof, store_Q, itemsize, bench_columns)
     if streamed:
         return 4 * block_samples * (per_sample + 8 * (3 + 2 * ndof)) + (8 << 20)
     write = {"csv": 8 * n * (3 + 2 * ndof), "bag": 8 * n * ndof, "mcap": 8 * n * ndof}
@@ -604,7 +610,7 @@ def estimate_stream_disk(params: Parameters, duration: float, output: str = "npz
     (about as large; CSV about 17 characters a value)."""
     ndof = assemble(params).ndof
     n = int(round(duration * params["fs"]))
-    arrays = n * (8 * (4 + bench_columns) + itemsize * ndof * (3 if store_Q else 2))
+    arrays = n * _sample_bytes(ndof, store_Q, itemsize, bench_columns)
     written = 17 * n * (3 + 2 * ndof) if output == "csv" else arrays
     return arrays + written
 

@@ -116,15 +116,12 @@ def write_npz(path: Path, result, extra_streams: dict | None = None,
     members.update(dofs=np.array(result.dofs), M=result.M, C=result.C, K=result.K, G=result.G,
                    Kc=result.Kc, matrices_rpm=result.matrices_rpm, fs=result.fs,
                    epoch_ns=result.epoch_ns)
-    files = {}
-    store = getattr(result, "store", None)
     for topic, (cols, rows) in (extra_streams or {}).items():
         name = topic.rsplit("/", 1)[-1]
         members[name], members[f"{name}_columns"] = rows, np.array(cols)
-        if store is not None and store.npy_path(topic) is not None:
-            files[name] = store.npy_path(topic)
-    if store is not None:
-        files.update({f: store.npy_path(f) for f in members if store.npy_path(f) is not None})
+    store = getattr(result, "store", None)  # streamed arrays: their .npy files, by name
+    files = {} if store is None else {
+        name: npy for name in members if (npy := store.npy_path(name)) is not None}
     with _open_output(path, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_STORED,
                                                         allowZip64=True) as zf:
         for name, value in members.items():
@@ -406,30 +403,17 @@ def _write_output(args: argparse.Namespace, kind: str, out: Path, result, extra:
         raise CliError(f"--out '{out}': cannot write ({exc.strerror or exc})") from None
 
 
-def sensor_streams(params: Parameters, result, bench: dict | None = None) -> dict:
+def sensor_streams(params: Parameters, result, bench: dict) -> dict:
     """The bench streams and the enabled sensor streams of a batch run: topic -> (columns,
     rows), as the live node publishes them.
 
     ``bench``: the bench streams the run computed block by block
-    (:meth:`crank_sim.io.batch_outputs.BlockOutputs.streams`); None computes them here
-    from the result.
+    (:meth:`crank_sim.io.batch_outputs.BlockOutputs.streams`).
     """
     from crank_sim.sensors import make_sensors, result_blocks
-    from crank_sim.streams import BENCH_COLUMNS, SENSOR_COLUMNS
+    from crank_sim.streams import SENSOR_COLUMNS
 
-    out = dict(bench or {})
-    if bench is None and params["bench_streams"] and result.theta is not None:
-        from crank_sim.model import assemble
-        from crank_sim.physics.outputs import bench_streams
-
-        model = assemble(params)
-        ff = 0.0
-        if model.boundary == "dyno" and params["dyno_feedforward"]:
-            from crank_sim.excitation import EngineExcitation
-
-            ff = EngineExcitation(params).mean_brake_torque(result.rpm, result.load)
-        rows = bench_streams(model, params, result.t, result.q, result.qd, result.theta, ff)
-        out.update({topic: (BENCH_COLUMNS[topic], r) for topic, r in rows.items()})
+    out = dict(bench)
     for topic, sensor in make_sensors(params, result).items():  # the result carries M, C, K
         rows = [r for r in (sensor.process(b) for b in result_blocks(result)) if len(r)]
         if rows:

@@ -37,6 +37,8 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from crank_sim.streams import BENCH_COLUMNS, DYNO_DOF, TOPIC_BEARING_FORCES, TOPIC_TORQUES
+
 #: Environment variable selecting the kernels: ``numpy`` or ``numba`` (default).
 KERNEL_ENV = "CRANK_SIM_KERNEL"
 KERNELS = ("numpy", "numba")
@@ -155,6 +157,17 @@ def modal_step(integ, loads: np.ndarray, nsteps: int, direct: np.ndarray | None
     return out
 
 
+def _engine_arrays(exc, unbalance: float) -> dict:
+    """The excitation's cached kernel constants, with the spline coefficients contiguous per
+    segment and the unit traces' mean torques (shared by the load and bench kernels)."""
+    arr = exc._kernel_arrays(unbalance)
+    if "coef_t" not in arr:  # per segment, the 12 coefficients contiguous
+        arr["coef_t"] = np.ascontiguousarray(arr["coef"].T)
+        exc.mean_brake_torque(1000.0, 0.0)  # computes the unit traces' mean torques
+        arr["trace"] = np.array(exc._trace_torques, dtype=float)
+    return arr
+
+
 def generalised_loads(exc, theta: np.ndarray, omega: np.ndarray, omega_dot: np.ndarray,
                       load: np.ndarray, mr: np.ndarray, idx: tuple[int, ...],
                       unbalance: float, bench: tuple[float, int | None] | None = None
@@ -174,11 +187,7 @@ def generalised_loads(exc, theta: np.ndarray, omega: np.ndarray, omega_dot: np.n
             ``-T_b`` (``T_b`` the mean brake torque at each sample's speed and load).
     """
     mod = compiled()
-    arr = exc._kernel_arrays(unbalance)
-    if "coef_t" not in arr:  # per segment, the 12 coefficients contiguous
-        arr["coef_t"] = np.ascontiguousarray(arr["coef"].T)
-        exc.mean_brake_torque(1000.0, 0.0)  # computes the unit traces' mean torques
-        arr["trace"] = np.array(exc._trace_torques, dtype=float)
+    arr = _engine_arrays(exc, unbalance)
     ff, trace = -1, arr.get(("trace", bench))
     if trace is None:  # the unit traces' mean torques and the wind-up, per bench (cached)
         trace = arr["trace", bench] = (np.zeros(0) if bench is None
@@ -270,10 +279,8 @@ def bench_streams(exc, model, p, block, feedforward: bool, unbalance: float
         unbalance: net unbalance per crank, kg m (as for :func:`generalised_loads`, whose
             cached engine arrays this shares).
     """
-    from crank_sim.streams import BENCH_COLUMNS, DYNO_DOF, TOPIC_BEARING_FORCES, TOPIC_TORQUES
-
     mod = compiled()
-    arr = exc._kernel_arrays(unbalance)
+    arr = _engine_arrays(exc, unbalance)
     cached = arr.get("bench")
     # held with the model and parameters they come from (so neither id can be reused)
     consts = cached[2] if cached and cached[0] is model and cached[1] is p else None
@@ -293,9 +300,6 @@ def bench_streams(exc, model, p, block, feedforward: bool, unbalance: float
             "crows": np.ascontiguousarray(model.C[rows], dtype=float),
             "offsets": np.radians([0.0, float(p["cylinder2_offset"])])}
         arr["bench"] = (model, p, consts)
-    if "trace" not in arr:
-        exc.mean_brake_torque(1000.0, 0.0)  # computes the unit traces' mean torques
-        arr["trace"] = np.array(exc._trace_torques, dtype=float)
     n = len(block.rpm)
     torques = np.empty((n, len(BENCH_COLUMNS[TOPIC_TORQUES])))
     bearings = np.empty((n, len(BENCH_COLUMNS[TOPIC_BEARING_FORCES])))
