@@ -170,3 +170,35 @@ def test_large_runs_stream_even_when_memory_would_hold_them(tmp_path, monkeypatc
     assert main(["simulate", "--duration", "0.5", "--out", "a.npz", "--json", "--quiet"]) == 0
     assert json.loads(capsys.readouterr().out.splitlines()[-1])["streamed"] is True
     assert [x.name for x in tmp_path.iterdir()] == ["a.npz"]
+
+
+def test_sigterm_and_sigkill_leave_no_arrays_behind(tmp_path):
+    """SIGTERM ends a streamed run as Ctrl-C does (exit 130, nothing left); the directory a
+    SIGKILL leaves is removed by the next streamed run beside the same output."""
+    import signal
+    import time
+
+    env = {**os.environ, "CRANK_SIM_MAX_MEMORY_MB": "30"}
+    cmd = [sys.executable, "-m", "crank_sim", "simulate", "--duration", "600", "--rpm", "3000",
+           "--out", "long.npz", "--quiet"]
+
+    def started() -> subprocess.Popen:
+        proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stderr=subprocess.PIPE, text=True)
+        end = time.monotonic() + 60
+        while not list(tmp_path.glob(".long.npz.*.arrays/*.npy")):
+            assert time.monotonic() < end and proc.poll() is None
+            time.sleep(0.05)
+        return proc
+
+    proc = started()
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=60)
+    assert proc.returncode == 130 and list(tmp_path.iterdir()) == []
+    proc = started()
+    proc.kill()
+    proc.communicate(timeout=60)
+    assert [x.name for x in tmp_path.iterdir()] == [f".long.npz.{proc.pid}.arrays"]
+    res = subprocess.run(cmd[:5] + ["4"] + cmd[6:], cwd=tmp_path, env={
+        **env, "CRANK_SIM_MAX_MEMORY_MB": "20"}, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["long.npz"]

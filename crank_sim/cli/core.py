@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -294,15 +296,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     store = ResultStore(stream_dir)
     total = int(round(args.duration * params["fs"]))
     outputs = BlockOutputs(store, total, assemble(params).ndof, bool(params["bench_streams"]))
-    try:
-        with progress.task(f"simulate {args.duration:g} s", total=1.0, unit="run"):
-            result = simulate(params, args.duration, sweep=sweep, store_Q=store_q,
-                              dtype=args.dtype, workers=args.workers, store=store,
-                              on_block=outputs)
-        extra = sensor_streams(params, result, outputs.streams())
-        _write_output(args, kind, out, result, extra, fields)
-    finally:
-        store.discard()
+    with _sigterm_as_interrupt():  # also while writing: the finally blocks clean up
+        try:
+            with progress.task(f"simulate {args.duration:g} s", total=1.0, unit="run"):
+                result = simulate(params, args.duration, sweep=sweep, store_Q=store_q,
+                                  dtype=args.dtype, workers=args.workers, store=store,
+                                  on_block=outputs)
+            extra = sensor_streams(params, result, outputs.streams())
+            _write_output(args, kind, out, result, extra, fields)
+        finally:
+            store.discard()
     summary = {
         "out": str(out), "duration_s": len(result.t) / result.fs, "samples": len(result.t),
         "fs_hz": result.fs, "dofs": list(result.dofs), "wall_time_s": result.wall_time,
@@ -317,6 +320,40 @@ def cmd_simulate(args: argparse.Namespace) -> int:
               f"real-time factor {result.real_time_factor:.0f}"
               + (" (streamed through disk)" if stream_dir is not None else ""))
     return 0
+
+
+@contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM ends the run as Ctrl-C does (KeyboardInterrupt: exit 130), so the streamed
+    arrays and the temporary output are removed; the default action would kill the
+    process and leave them on disk. Main thread only (elsewhere nothing is installed)."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        saved = signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, saved)
+
+
+def _remove_stale_arrays(out: Path) -> None:
+    """Remove ``.<name>.<pid>.arrays`` directories beside ``out`` whose process is gone (a
+    streamed run that was killed with SIGKILL or lost its machine)."""
+    import shutil
+
+    for stale in out.parent.glob(f".{out.name.rstrip('/') or 'run'}.*.arrays"):
+        try:
+            pid = int(stale.name.rsplit(".", 2)[-2])
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            shutil.rmtree(stale, ignore_errors=True)
+        except (ValueError, OSError):  # not ours, or a live process of another user
+            continue
 
 
 def _plan_memory(args: argparse.Namespace, params: Parameters, kind: str, out: Path,
@@ -353,6 +390,7 @@ def _plan_memory(args: argparse.Namespace, params: Parameters, kind: str, out: P
         raise CliError(f"{head}; streamed through disk it needs about {_size(disk)} of "
                        f"disk, more than the {_size(free)} free in '{out.parent}'; "
                        "shorten --duration or lower --fs")
+    _remove_stale_arrays(out)
     return out.parent / f".{out.name.rstrip('/') or 'run'}.{os.getpid()}.arrays"
 
 
